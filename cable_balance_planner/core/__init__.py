@@ -1,0 +1,12 @@
+"""ROS-free core of cable_balance_planner: model, optimal control, solver (numpy, scipy, CasADi).
+
+Nothing in this package imports rclpy.
+"""
+
+from .bvp import SolverOptions
+from .planner import plan
+from .result import PlanResult, Trajectory
+from .robot import paper_robot, RobotParameters
+
+__all__ = ['plan', 'PlanResult', 'Trajectory', 'RobotParameters', 'SolverOptions',
+           'paper_robot']

@@ -1,0 +1,299 @@
+"""The two-point boundary value problem of optimal balancing and its solution, eqs. (28)-(37).
+
+Pipeline, in order: `minimum_jerk` and `initial_guess` (a motion, torques by inverse
+dynamics, co-states through the inverse control law, the best counterweights for that
+motion), `boundary_conditions` and `bc_jacobian` (eqs. 29, 37), `solve_fixed_set` (one
+``scipy.integrate.solve_bvp`` run with some counterweights free and the others held), and
+`solve_balancing` (the active set over 0 <= mc_i <= mc_max with a KKT check from mu(tf)).
+
+Failures are reported as a status word and a message, never raised.
+"""
+
+from dataclasses import dataclass
+import time
+
+import numpy as np
+from scipy.integrate import solve_bvp
+from scipy.optimize import lsq_linear
+
+from .pmp import N_CORE
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Tuning of the indirect solver.
+
+    Attributes
+    ----------
+    tol : float
+        solve_bvp tolerance on the relative collocation residual.
+    bc_tol : float
+        solve_bvp tolerance on the boundary-condition residuals.
+    max_nodes : int
+        Largest mesh solve_bvp may grow to.
+    initial_nodes : int
+        Nodes of the uniform initial mesh.
+    time_budget : float
+        Wall-clock seconds after which a solve gives up with status ``time_budget``.
+    kkt_tol : float
+        Tolerance on the sensitivity dJ/dmc_i, (N m)^2 s / kg, in the active-set KKT check.
+    max_active_set_iterations : int
+        Largest number of BVP solves of the active set loop.
+    """
+
+    tol: float = 1e-4
+    bc_tol: float = 1e-8
+    max_nodes: int = 3000
+    initial_nodes: int = 21
+    time_budget: float = 2.0
+    kkt_tol: float = 1e-6
+    max_active_set_iterations: int = 8
+
+    def __post_init__(self):
+        for name in ('tol', 'bc_tol', 'time_budget', 'kkt_tol'):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value <= 0.0:
+                raise ValueError(f'{name} must be finite and > 0, got {value}')
+            object.__setattr__(self, name, value)
+        for name, low in (('max_nodes', 10), ('initial_nodes', 3),
+                          ('max_active_set_iterations', 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < low:
+                raise ValueError(f'{name} must be an integer >= {low}, got {value}')
+            object.__setattr__(self, name, int(value))
+
+
+@dataclass
+class BVPSolution:
+    """Outcome of one solve: the solve_bvp result and the counterweights it used."""
+
+    status: str
+    message: str
+    sol: object            # scipy's BVPResult (None when solve_bvp never returned)
+    mc: np.ndarray         # (n,) counterweights, kg
+    free: np.ndarray       # (n,) bool, True where mc_i was a BVP parameter
+    iterations: int
+    nodes: int
+
+
+class _BudgetExceeded(Exception):
+    """Raised inside the BVP right-hand side when the time budget is spent."""
+
+
+def minimum_jerk(start, goal, final_time, t):
+    """Minimum-jerk motion between rest points, the motion of the initial guess.
+
+    Parameters
+    ----------
+    start, goal : ndarray, shape (3,)
+    final_time : float
+    t : ndarray, shape (m,)
+
+    Returns
+    -------
+    X, X_dot, X_ddot : ndarray, shape (3, m)
+    """
+    s = t / final_time
+    d = (np.asarray(goal) - np.asarray(start))[:, None]
+    X = start[:, None] + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+    X_dot = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / final_time
+    X_ddot = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / final_time ** 2
+    return X, X_dot, X_ddot
+
+
+def best_counterweights(model, X, X_dot, X_ddot, t, mc_max):
+    """Counterweights minimising J for a given motion, within 0 <= mc <= mc_max.
+
+    The inverse-dynamics torques are affine in mc, so J(mc) is a quadratic and its bounded
+    minimum a linear least-squares problem (trapezoidal weights on the nodes t).
+
+    Returns
+    -------
+    mc : ndarray, shape (n,)
+    at_bound : ndarray of bool, shape (n,)
+    """
+    n = model.robot.n_cables
+    tau0 = model.inverse_dynamics(X, X_dot, X_ddot, np.zeros(n))
+    dtau_dmc = model.inverse_dynamics_mc(X, X_dot, X_ddot, np.zeros(n))
+    w = np.sqrt(np.gradient(t))
+    A = (dtau_dmc * w).transpose(2, 0, 1).reshape(-1, n)
+    b = -(tau0 * w).T.reshape(-1)
+    upper = np.full(n, mc_max)
+    res = lsq_linear(A, b, bounds=(np.zeros(n), upper), method='bvls')
+    return res.x, res.active_mask != 0
+
+
+def initial_guess(system, model, start, goal, final_time, mc, t):
+    """Initial guess of y on the mesh t from the minimum-jerk motion.
+
+    Torques come from inverse dynamics, psi_2 from the inverse control law
+    psi_2 = 2 M_t (J^T J)^{-1} J^T tau (eq. 27), psi_1 from the psi_2 equation
+    psi_2' = -dH/dX_dot (eq. 25) and mu by integrating mu' = -dH/dmc from mu(0) = 0.
+
+    Returns
+    -------
+    ndarray, shape (12 + n, m)
+    """
+    X, X_dot, X_ddot = minimum_jerk(start, goal, final_time, t)
+    tau = model.inverse_dynamics(X, X_dot, X_ddot, mc)
+    psi_2 = system.costates_from_torques(X, tau, mc)
+    y = np.zeros((system.n_y, t.size))
+    y[0:3], y[3:6], y[9:12] = X, X_dot, psi_2
+    f = system.fun(y, mc)                      # with psi_1 = 0: f[9:12] = -d(psi_2^T X_ddot)/dX_dot
+    y[6:9] = f[9:12] - np.gradient(psi_2, t, axis=1, edge_order=2)
+    f = system.fun(y, mc)
+    mu_dot = f[N_CORE:]
+    y[N_CORE:, 1:] = np.cumsum(0.5 * (mu_dot[:, 1:] + mu_dot[:, :-1]) * np.diff(t), axis=1)
+    return y
+
+
+def boundary_conditions(ya, yb, start, goal, free):
+    """Residuals of eqs. (29) and (37): rest at start and goal, mu(0) = 0, mu_free(tf) = 0.
+
+    Returns
+    -------
+    ndarray, shape (12 + n + k,) with k = free.sum()
+    """
+    return np.concatenate([ya[0:3] - start, ya[3:6], yb[0:3] - goal, yb[3:6],
+                           ya[N_CORE:], yb[N_CORE:][free]])
+
+
+def bc_jacobian(n_y, free):
+    """Constant Jacobians dbc_dya, dbc_dyb (n_y + k, n_y) and dbc_dp (n_y + k, k)."""
+    n_c, k = free.size, int(free.sum())
+    dbc_dya = np.zeros((n_y + k, n_y))
+    dbc_dyb = np.zeros((n_y + k, n_y))
+    dbc_dya[0:6, 0:6] = np.eye(6)
+    dbc_dyb[6:12, 0:6] = np.eye(6)
+    dbc_dya[12:12 + n_c, N_CORE:] = np.eye(n_c)
+    dbc_dyb[12 + n_c:, N_CORE:] = np.eye(n_c)[free]
+    return dbc_dya, dbc_dyb, np.zeros((n_y + k, k))
+
+
+def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline):
+    """Solve the BVP once with mc[free] unknown and mc[~free] held at their values.
+
+    Parameters
+    ----------
+    system : CanonicalSystem
+    start, goal : ndarray, shape (3,)
+    t : ndarray, shape (m,)
+        Initial mesh on [0, tf].
+    y : ndarray, shape (12 + n, m)
+        Initial guess.
+    mc : ndarray, shape (n,)
+        Counterweights: initial values of the free ones, fixed values of the others.
+    free : ndarray of bool, shape (n,)
+    options : SolverOptions
+    deadline : float
+        time.perf_counter() value after which the solve is abandoned.
+
+    Returns
+    -------
+    BVPSolution
+    """
+    mc = np.array(mc, dtype=float)
+    free = np.asarray(free, dtype=bool)
+    k = int(free.sum())
+
+    def full_mc(p):
+        out = mc.copy()
+        if k:
+            out[free] = p
+        return out
+
+    def check_deadline():
+        if time.perf_counter() > deadline:
+            raise _BudgetExceeded
+
+    def fun(x, y, p=None):
+        check_deadline()
+        return system.fun(y, full_mc(p))
+
+    def fun_jac(x, y, p=None):
+        check_deadline()
+        df_dy, df_dmc = system.fun_jac(y, full_mc(p))
+        return (df_dy, df_dmc[:, free]) if k else df_dy
+
+    dbc = bc_jacobian(system.n_y, free)
+
+    def bc(ya, yb, p=None):
+        return boundary_conditions(ya, yb, start, goal, free)
+
+    def bc_jac(ya, yb, p=None):
+        return dbc if k else dbc[:2]
+
+    try:
+        with np.errstate(all='ignore'):
+            sol = solve_bvp(fun, bc, t, y, p=mc[free] if k else None, fun_jac=fun_jac,
+                            bc_jac=bc_jac, tol=options.tol, bc_tol=options.bc_tol,
+                            max_nodes=options.max_nodes)
+    except _BudgetExceeded:
+        return BVPSolution('time_budget', f'no convergence within the time budget of '
+                           f'{options.time_budget:g} s', None, mc, free, 0, 0)
+    mc_out = full_mc(sol.p if k else None)
+    if sol.status == 0 and not (np.all(np.isfinite(sol.y)) and np.all(np.isfinite(mc_out))):
+        return BVPSolution('diverged', 'the solution is not finite', sol, mc_out, free,
+                           sol.niter, sol.x.size)
+    status = {0: 'success', 1: 'max_nodes', 2: 'singular_jacobian',
+              3: 'boundary_conditions'}[sol.status]
+    return BVPSolution(status, sol.message, sol, mc_out, free, sol.niter, sol.x.size)
+
+
+def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed=None,
+                    mc_max=np.inf):
+    """Solve the optimal-control problem in fixed or balanced mode.
+
+    Parameters
+    ----------
+    system : CanonicalSystem
+    model : RobotModel
+    start, goal : ndarray, shape (3,)
+    final_time : float
+    options : SolverOptions
+    mc_fixed : ndarray, shape (n,), optional
+        Counterweights held fixed (fixed mode). None: balanced mode, 0 <= mc <= mc_max.
+    mc_max : float
+        Upper counterweight bound of the balanced mode, kg.
+
+    Returns
+    -------
+    BVPSolution
+        Of the last solve; ``status`` is 'success' only if the BVP converged and, in balanced
+        mode, the active set satisfies the KKT conditions.
+    """
+    deadline = time.perf_counter() + options.time_budget
+    n = system.n_cables
+    t = np.linspace(0.0, final_time, options.initial_nodes)
+    if mc_fixed is not None:
+        mc = np.asarray(mc_fixed, dtype=float)
+        y = initial_guess(system, model, start, goal, final_time, mc, t)
+        return solve_fixed_set(system, start, goal, t, y, mc, np.zeros(n, bool), options,
+                               deadline)
+    motion = minimum_jerk(start, goal, final_time, t)
+    mc, at_bound = best_counterweights(model, *motion, t, mc_max)
+    free = ~at_bound
+    y = initial_guess(system, model, start, goal, final_time, mc, t)
+    iterations = 0
+    for _ in range(options.max_active_set_iterations):
+        result = solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline)
+        iterations += result.iterations
+        result.iterations = iterations
+        if result.status != 'success':
+            return result
+        mc, t, y = result.mc, result.sol.x, result.sol.y
+        low, high = free & (mc < 0.0), free & (mc > mc_max)
+        if low.any() or high.any():
+            mc = np.clip(mc, 0.0, mc_max)
+            free = free & ~low & ~high
+            continue
+        dJ_dmc = -y[N_CORE:, -1]                  # mu(tf) = -dJ/dmc
+        wrong = ~free & (((mc <= 0.0) & (dJ_dmc < -options.kkt_tol))
+                         | ((mc >= mc_max) & (dJ_dmc > options.kkt_tol)))
+        if not wrong.any():
+            return result
+        free[np.argmax(np.where(wrong, np.abs(dJ_dmc), -1.0))] = True
+    result.status = 'active_set'
+    result.message = (f'the counterweight active set did not settle within '
+                      f'{options.max_active_set_iterations} solves')
+    return result

@@ -1,0 +1,91 @@
+"""Compile CasADi functions to C once and reuse the shared library from a disk cache.
+
+CasADi's virtual machine evaluates the canonical system's Jacobian about ten times slower
+than the same expressions compiled to C (README, "Why CasADi"). `compile_functions`
+generates C code for a set of functions, compiles it with the system C compiler into a
+cache directory keyed by a hash of the code, and loads it with ``casadi.external``. When no
+compiler is available, compilation fails or ``CABLE_BALANCE_PLANNER_JIT=0`` is set, the
+functions are returned as they are (same results, slower).
+
+Environment: ``CABLE_BALANCE_PLANNER_CACHE`` (cache directory, default
+``$XDG_CACHE_HOME/cable_balance_planner`` or ``~/.cache/cable_balance_planner``),
+``CABLE_BALANCE_PLANNER_JIT`` (``0`` disables compilation), ``CC`` (compiler).
+"""
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+
+import casadi as ca
+
+_LOG = logging.getLogger(__name__)
+# -O2 costs ~5 s of compilation once per cache entry and runs ~25 % faster than -O1.
+_CFLAGS = ('-O2', '-shared', '-fPIC')
+
+
+def cache_dir():
+    """Directory of the compiled libraries."""
+    if os.environ.get('CABLE_BALANCE_PLANNER_CACHE'):
+        return os.environ['CABLE_BALANCE_PLANNER_CACHE']
+    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    return os.path.join(base, 'cable_balance_planner')
+
+
+def jit_enabled():
+    """Whether compilation is enabled (``CABLE_BALANCE_PLANNER_JIT`` is not ``0``)."""
+    return os.environ.get('CABLE_BALANCE_PLANNER_JIT', '1') != '0'
+
+
+def compile_functions(functions, name):
+    """Return `functions` compiled to C, or unchanged when that is not possible.
+
+    Parameters
+    ----------
+    functions : list of casadi.Function
+    name : str
+        Prefix of the generated file names.
+
+    Returns
+    -------
+    dict
+        Function name -> casadi.Function (compiled or the original).
+    """
+    originals = {f.name(): f for f in functions}
+    if not jit_enabled():
+        return originals
+    compiler = os.environ.get('CC') or shutil.which('cc') or shutil.which('gcc')
+    if not compiler:
+        _LOG.warning('no C compiler found; evaluating the model in CasADi (slower)')
+        return originals
+    generator = ca.CodeGenerator(name, {'with_header': False})
+    for f in functions:
+        generator.add(f)
+    source = generator.dump()
+    key = hashlib.sha256('\n'.join([source, ca.__version__, compiler, *_CFLAGS])
+                         .encode()).hexdigest()[:16]
+    library = os.path.join(cache_dir(), f'{name}_{key}.so')
+    try:
+        if not os.path.exists(library):
+            _build(compiler, source, library)
+        return {f.name(): ca.external(f.name(), library) for f in functions}
+    except (OSError, RuntimeError, subprocess.SubprocessError) as error:
+        _LOG.warning('compiling the model failed (%s); evaluating it in CasADi (slower)',
+                     str(error).strip().splitlines()[-1] if str(error).strip() else error)
+        return originals
+
+
+def _build(compiler, source, library):
+    """Compile `source` into `library` atomically (safe against concurrent builders)."""
+    os.makedirs(os.path.dirname(library), exist_ok=True)
+    _LOG.info('compiling the model to %s (once)', library)
+    with tempfile.TemporaryDirectory(dir=os.path.dirname(library)) as tmp:
+        c_file = os.path.join(tmp, 'model.c')
+        with open(c_file, 'w') as stream:
+            stream.write(source)
+        tmp_library = os.path.join(tmp, 'model.so')
+        subprocess.run([compiler, *_CFLAGS, '-o', tmp_library, c_file], check=True,
+                       capture_output=True, timeout=600)
+        os.replace(tmp_library, library)

@@ -1,0 +1,153 @@
+"""Pontryagin minimum principle for optimal balancing, eqs. (19)-(37).
+
+The performance index is the control effort, eq. (32)::
+
+    J = integral_0^tf  tau^T tau  dt
+
+With the state x = [X, X_dot] (eqs. 19, 30) and the co-states psi = [psi_1, psi_2], the
+Hamiltonian is, eqs. (21), (22), (33)::
+
+    H = tau^T tau + psi_1^T X_dot + psi_2^T M_t^{-1} (-J^T tau - N_t - G_t)
+
+H_tau = 0 gives the control law, eq. (27)::
+
+    tau = 1/2 J M_t^{-1} psi_2            (M_t symmetric; minimum-norm torques for n > 3)
+
+and with it the boundary value problem in y = [X, X_dot, psi_1, psi_2, mu] (eqs. 24-26,
+31, 34, 36)::
+
+    X'     = X_dot
+    X_dot' = M_t^{-1} (-J^T tau - N_t - G_t)
+    psi_1' = -dH/dX
+    psi_2' = -dH/dX_dot
+    mu'    = -dH/dmc
+
+with the counterweights mc as constant unknown parameters. Because mu(0) = 0, mu(tf) =
+-dJ/dmc: the boundary condition mu(tf) = 0 (eq. 37) makes J stationary in mc, and for a mass
+held at a bound mu(tf) is the sensitivity that the KKT check of the active set reads.
+
+==========  ============  ============================================================
+symbol      rows of y     meaning
+==========  ============  ============================================================
+X           0:3           end-effector position (x_1..x_3 in eq. 30)
+X_dot       3:6           end-effector velocity (x_4..x_6)
+psi_1       6:9           co-states of X (x_7..x_9)
+psi_2       9:12          co-states of X_dot (x_10..x_12)
+mu          12:12+n       auxiliary states of the counterweights (x_13..x_15 for n = 3)
+==========  ============  ============================================================
+"""
+
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from .codegen import compile_functions
+from .dynamics import (cable_jacobian, forward_dynamics, inertia_matrix, robot_theta,
+                       symbolic_robot)
+from .model import column
+
+# Number of rows of y before mu: X, X_dot, psi_1, psi_2.
+N_CORE = 12
+
+
+def split_state(y):
+    """Split y into X, X_dot, psi_1, psi_2, mu (works for symbols and arrays)."""
+    return y[0:3], y[3:6], y[6:9], y[9:12], y[12:]
+
+
+def hamiltonian(y, tau, mc, robot):
+    """Hamiltonian H(y, tau, mc), eq. (33)."""
+    X, X_dot, psi_1, psi_2, _ = split_state(y)
+    X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
+    return ca.sumsqr(tau) + ca.dot(psi_1, X_dot) + ca.dot(psi_2, X_ddot)
+
+
+def optimal_torques(y, mc, robot):
+    """Control law tau = 1/2 J M_t^{-1} psi_2 from H_tau = 0, eqs. (27), (35)."""
+    X, _, _, psi_2, _ = split_state(y)
+    J = cable_jacobian(X, robot)
+    return 0.5 * J @ ca.solve(inertia_matrix(X, mc, robot), psi_2)
+
+
+def canonical_rhs(y, mc, robot):
+    """Right-hand side f(y, mc) of the state, co-state and mu equations, eqs. (24)-(26).
+
+    The partial derivatives of H are taken at fixed tau and the control law is substituted
+    afterwards, which equals differentiating the reduced Hamiltonian since H_tau = 0.
+    """
+    n = robot.n_cables
+    X, X_dot, _, _, _ = split_state(y)
+    tau = ca.SX.sym('tau', n)
+    H = hamiltonian(y, tau, mc, robot)
+    X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
+    f = ca.vertcat(X_dot, X_ddot, -ca.gradient(H, X), -ca.gradient(H, X_dot),
+                   -ca.gradient(H, mc))
+    return ca.substitute(f, tau, optimal_torques(y, mc, robot))
+
+
+@lru_cache(maxsize=None)
+def _canonical_functions(n):
+    robot, theta = symbolic_robot(n)
+    n_y = N_CORE + n
+    y, mc = ca.SX.sym('y', n_y), ca.SX.sym('mc', n)
+    X, tau = ca.SX.sym('X', 3), ca.SX.sym('tau', n)
+    f = canonical_rhs(y, mc, robot)
+    J = cable_jacobian(X, robot)
+    H = hamiltonian(y, tau, mc, robot)
+    functions = [
+        ca.Function('f', [y, mc, theta], [f]),
+        ca.Function('f_jac', [y, mc, theta], [ca.jacobian(f, y), ca.jacobian(f, mc)]),
+        ca.Function('tau', [y, mc, theta], [optimal_torques(y, mc, robot)]),
+        ca.Function('psi_2', [X, tau, mc, theta],
+                    [2.0 * inertia_matrix(X, mc, robot) @ ca.solve(J.T @ J, J.T @ tau)]),
+        ca.Function('H', [y, tau, mc, theta], [H, ca.gradient(H, tau)]),
+    ]
+    return compile_functions(functions, f'cbp_canonical_{n}')
+
+
+class CanonicalSystem:
+    """The BVP right-hand side and its exact Jacobians for one robot, vectorised over nodes.
+
+    Parameters
+    ----------
+    robot : RobotParameters
+
+    Notes
+    -----
+    ``fun(y, mc)`` returns f, shape (n_y, m); ``fun_jac(y, mc)`` returns df_dy, shape
+    (n_y, n_y, m), and df_dmc, shape (n_y, n_c, m), where n_y = 12 + n_c. All come from the
+    single CasADi expression of `canonical_rhs`, differentiated by automatic differentiation.
+    """
+
+    def __init__(self, robot):
+        self.robot = robot
+        self.n_cables = robot.n_cables
+        self.n_y = N_CORE + robot.n_cables
+        self.theta = robot_theta(robot)
+        self._fns = _canonical_functions(robot.n_cables)
+
+    def fun(self, y, mc):
+        """f(y, mc), ndarray shape (n_y, m), eqs. (24)-(26)."""
+        return np.array(self._fns['f'](y, column(mc), self.theta))
+
+    def fun_jac(self, y, mc):
+        """df_dy, shape (n_y, n_y, m), and df_dmc, shape (n_y, n_c, m)."""
+        m = y.shape[1]
+        df_dy, df_dmc = self._fns['f_jac'](y, column(mc), self.theta)
+        df_dy = np.array(df_dy).reshape(self.n_y, m, self.n_y).transpose(0, 2, 1)
+        df_dmc = np.array(df_dmc).reshape(self.n_y, m, self.n_cables).transpose(0, 2, 1)
+        return df_dy, df_dmc
+
+    def torques(self, y, mc):
+        """Optimal torques tau, shape (n_c, m), eq. (27)."""
+        return np.array(self._fns['tau'](y, column(mc), self.theta))
+
+    def costates_from_torques(self, X, tau, mc):
+        """psi_2 = 2 M_t (J^T J)^{-1} J^T tau, the inverse of eq. (27), shape (3, m)."""
+        return np.array(self._fns['psi_2'](X, tau, column(mc), self.theta))
+
+    def hamiltonian(self, y, tau, mc):
+        """H, shape (1, m), and H_tau, shape (n_c, m), eq. (33), for arbitrary torques."""
+        H, H_tau = self._fns['H'](y, tau, column(mc), self.theta)
+        return np.array(H), np.array(H_tau)

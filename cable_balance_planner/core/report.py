@@ -1,0 +1,103 @@
+"""Plain-data views of a PlanResult: the JSON object of DESIGN.md and the result table."""
+
+import math
+
+import numpy as np
+
+
+def reduction_percent(result):
+    """Reduction of J against the unbalanced robot, percent (NaN if unknown)."""
+    J, J0 = result.objective, result.objective_unbalanced
+    if J0 is None or not math.isfinite(J0) or J0 <= 0.0 or not math.isfinite(J):
+        return float('nan')
+    return 100.0 * (1.0 - J / J0)
+
+
+def summary(result):
+    """Scalars and per-cable values of a result, JSON-ready (NaN becomes None)."""
+    feasible_data = result.min_tension is not None
+    return _clean({
+        'status': result.status,
+        'message': result.message,
+        'mode': result.mode,
+        'objective': result.objective,
+        'objective_unbalanced': result.objective_unbalanced,
+        'reduction_percent': reduction_percent(result),
+        'counterweights': result.counterweights,
+        'start': result.start,
+        'goal': result.goal,
+        'final_time': result.final_time,
+        'min_tension': float(np.min(result.min_tension)) if feasible_data else None,
+        'min_tension_per_cable': result.min_tension,
+        'min_tension_time': result.min_tension_time,
+        'tension_feasible': result.tension_feasible,
+        'active_bounds': list(result.active_bounds),
+        'dJ_dmc': result.dJ_dmc,
+        'solve_time_ms': result.solve_time_ms,
+        'iterations': result.iterations,
+        'nodes': result.nodes,
+        'max_residual': result.max_residual,
+    })
+
+
+def to_json_dict(result, samples=101):
+    """The JSON object of the offline planner (DESIGN.md), trajectory included on success."""
+    out = summary(result)
+    if result.success:
+        tr = result.sample(samples)
+        out['trajectory'] = _clean({
+            't': tr.t, 'position': tr.X.T, 'velocity': tr.X_dot.T,
+            'acceleration': tr.X_ddot.T, 'torque': tr.tau.T, 'tension': tr.T.T,
+            'pulley_angle': tr.beta.T, 'cable_length': tr.L.T})
+    return out
+
+
+def format_table(result):
+    """A table like the paper's Tables 3-4: objectives, reduction, counterweights, tensions."""
+    fmt = _vector
+    lines = [f'plan {fmt(result.start)} -> {fmt(result.goal)} m in {result.final_time:g} s, '
+             f'mode {result.mode}: {result.status}']
+    if not result.success:
+        lines.append(f'  {result.message}')
+        return '\n'.join(lines)
+    J0 = result.objective_unbalanced
+    lines += [
+        f'  objective J unbalanced      {_number(J0, ".4f")} (N m)^2 s',
+        f'  objective J {result.mode:<16s}{result.objective:.4f} (N m)^2 s',
+        f'  reduction                   {_number(reduction_percent(result), ".1f")} %',
+        '  counterweights              ' + '  '.join(
+            f'mc{i + 1} = {m:.4f}' for i, m in enumerate(result.counterweights)) + ' kg',
+        f'  active bounds               {list(result.active_bounds) or "none"}',
+        '  min tension                 ' + '  '.join(
+            f'T{i + 1} = {T:.2f} N @ {t:.3f} s' for i, (T, t) in
+            enumerate(zip(result.min_tension, result.min_tension_time))),
+        f'  tension feasible            {"yes" if result.tension_feasible else "NO"}'
+        f' (>= {result.robot.min_tension:g} N)',
+        f'  solve time                  {result.solve_time_ms:.1f} ms '
+        f'({result.iterations} iterations, {result.nodes} nodes, '
+        f'max residual {result.max_residual:.1e})',
+    ]
+    return '\n'.join(lines)
+
+
+def _vector(v):
+    return '(' + ', '.join(f'{x:g}' for x in v) + ')'
+
+
+def _number(value, spec):
+    return 'n/a' if value is None or not math.isfinite(value) else format(value, spec)
+
+
+def _clean(value):
+    """Convert arrays to lists and non-finite floats to None, recursively."""
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return _clean(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value

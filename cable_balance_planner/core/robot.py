@@ -1,0 +1,183 @@
+"""Robot parameters of the spatial suspended cable robot (paper Table 1, eq. (1)).
+
+`RobotParameters` is a frozen, validated dataclass: the one description of a robot that the
+model, the solver, the CLI and the node share. `from_params` builds it from the flat
+``ros__parameters`` mapping of ``config/robot.yaml``; `paper_robot` is the paper's robot.
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+# Smallest distance (m) a planned point keeps from the workspace boundary: the sides of the
+# anchors' horizontal hull and the plane of the lowest anchor.
+WORKSPACE_MARGIN = 1e-3
+# Largest condition number of the cable Jacobian J (eq. 3) accepted at a planned point.
+MAX_JACOBIAN_CONDITION = 1e6
+
+
+def triangle_anchors(a, h):
+    """Return the paper's pulley points P1, P2, P3, eq. (1).
+
+    Parameters
+    ----------
+    a : float
+        Side length of the equilateral triangle, m.
+    h : float
+        Height of the pulleys above the origin, m.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        One anchor per row.
+    """
+    b = math.sqrt(a ** 2 - (a / 2.0) ** 2)
+    return np.array([[-a / 2.0, -b / 3.0, h],
+                     [a / 2.0, -b / 3.0, h],
+                     [0.0, 2.0 * b / 3.0, h]])
+
+
+def _hull_2d(points):
+    """Return the convex hull of 2-D points, counter-clockwise (monotone chain)."""
+    pts = sorted(map(tuple, points))
+
+    def half(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2 and _cross(out[-2], out[-1], p) <= 0.0:
+                out.pop()
+            out.append(p)
+        return out[:-1]
+
+    return np.array(half(pts) + half(reversed(pts)))
+
+
+def _cross(o, a, b):
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+@dataclass(frozen=True)
+class RobotParameters:
+    """Physical parameters of an n-cable suspended robot (paper Table 1).
+
+    Attributes
+    ----------
+    anchors : tuple of (float, float, float)
+        Pulley points P_i, one per cable, m (eq. 1 for the paper's robot). n >= 3.
+    mass : float
+        End-effector mass m, kg.
+    pulley_radius : float
+        Pulley radius r, m.
+    pulley_inertia : float
+        Pulley moment of inertia j', kg m^2.
+    damping : float
+        Viscous damping coefficient c of a pulley, N m s.
+    gravity : float
+        Gravitational acceleration g along -z, m/s^2.
+    counterweight_max : float
+        Upper bound mc_max of each counterweight, kg (``inf``: unbounded). The lower bound is 0.
+    min_tension : float
+        Smallest admissible cable tension, N (a cable can only pull).
+    """
+
+    anchors: tuple = field(default_factory=lambda: tuple(map(tuple, triangle_anchors(2.0, 1.5))))
+    mass: float = 3.0
+    pulley_radius: float = 0.03
+    pulley_inertia: float = 0.001
+    damping: float = 0.01
+    gravity: float = 9.81
+    counterweight_max: float = math.inf
+    min_tension: float = 0.0
+
+    def __post_init__(self):
+        try:
+            anchors = np.array(self.anchors, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError('anchors must be a list of [x, y, z] points') from None
+        if anchors.ndim != 2 or anchors.shape[1] != 3 or anchors.shape[0] < 3:
+            raise ValueError(
+                f'anchors must have shape (n, 3) with n >= 3, got {anchors.shape}')
+        if not np.all(np.isfinite(anchors)):
+            raise ValueError('anchors must be finite')
+        object.__setattr__(self, 'anchors', tuple(tuple(float(v) for v in p) for p in anchors))
+        for name, positive in (('mass', True), ('pulley_radius', True), ('gravity', True),
+                               ('pulley_inertia', False), ('damping', False)):
+            value = float(getattr(self, name))
+            if not math.isfinite(value) or value < 0.0 or (positive and value == 0.0):
+                relation = '> 0' if positive else '>= 0'
+                raise ValueError(f'{name} must be finite and {relation}, got {value}')
+            object.__setattr__(self, name, value)
+        mc_max = float(self.counterweight_max)
+        if math.isnan(mc_max) or mc_max < 0.0:
+            raise ValueError(f'counterweight_max must be >= 0 (inf: unbounded), got {mc_max}')
+        object.__setattr__(self, 'counterweight_max', mc_max)
+        min_tension = float(self.min_tension)
+        if not math.isfinite(min_tension):
+            raise ValueError(f'min_tension must be finite, got {min_tension}')
+        object.__setattr__(self, 'min_tension', min_tension)
+        if len(_hull_2d(anchors[:, :2])) < 3:
+            raise ValueError('anchors must not be collinear seen from above')
+
+    @property
+    def n_cables(self):
+        """Number of cables n."""
+        return len(self.anchors)
+
+    @property
+    def P(self):
+        """Anchor points P_i, ndarray shape (n, 3) (eq. 1)."""
+        return np.array(self.anchors)
+
+    @property
+    def L0(self):
+        """Initial cable lengths L0_i = ||P_i||, ndarray shape (n,) (eq. 5)."""
+        return np.linalg.norm(self.P, axis=1)
+
+    def check_position(self, X, name='position'):
+        """Return X as a float array if it is a reachable end-effector position.
+
+        A reachable point lies strictly inside the anchors' horizontal convex hull, strictly
+        below the lowest anchor, and has a well-conditioned Jacobian J (eq. 3).
+
+        Raises
+        ------
+        ValueError
+            With a message naming `name` and what is wrong.
+        """
+        try:
+            X = np.array(X, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f'{name} must be three numbers [x, y, z]') from None
+        if X.shape != (3,):
+            raise ValueError(f'{name} must be three numbers [x, y, z], got shape {X.shape}')
+        if not np.all(np.isfinite(X)):
+            raise ValueError(f'{name} must be finite, got {_fmt(X)}')
+        z_top = float(np.min(self.P[:, 2]))
+        if X[2] > z_top - WORKSPACE_MARGIN:
+            raise ValueError(
+                f'{name} {_fmt(X)} is outside the workspace: z = {X[2]:g} m must be below '
+                f'the lowest anchor height {z_top:g} m')
+        hull = _hull_2d(self.P[:, :2])
+        edges = np.roll(hull, -1, axis=0) - hull
+        outward = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+        distance = np.min(np.sum((hull - X[:2]) * outward, axis=1))
+        if distance < WORKSPACE_MARGIN:
+            raise ValueError(
+                f'{name} {_fmt(X)} is outside the workspace: (x, y) must lie inside the '
+                f"anchors' horizontal hull")
+        D = X - self.P
+        J = D / np.linalg.norm(D, axis=1, keepdims=True)
+        if np.linalg.cond(J) > MAX_JACOBIAN_CONDITION:
+            raise ValueError(f'{name} {_fmt(X)} is singular: the cable Jacobian loses rank')
+        return X
+
+
+def _fmt(X):
+    return '(' + ', '.join(f'{v:g}' for v in X) + ')'
+
+
+def paper_robot():
+    """Return the robot of the paper's Table 1 (anchors from eq. (1) with a = 2 m, h = 1.5 m)."""
+    return RobotParameters()
