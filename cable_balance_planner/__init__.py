@@ -1,4 +1,5 @@
-"""Optimal trajectory planning and counterweight balancing for suspended cable robots.
+"""
+Optimal trajectory planning and counterweight balancing for suspended cable robots.
 
 ``from cable_balance_planner import plan`` gives the ROS-free planner; the ROS 2 node lives
 in ``cable_balance_planner.ros``.

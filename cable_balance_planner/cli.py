@@ -1,4 +1,5 @@
-"""`cable-balance-plan`: offline planning from the command line, no ROS graph needed.
+"""
+`cable-balance-plan`: offline planning from the command line, no ROS graph needed.
 
 Exit codes: 0 success, 1 solver failure (status not 'success'), 2 bad input.
 """
@@ -32,11 +33,11 @@ def build_parser():
                    help='motion time tf, s')
     p.add_argument('--mode', choices=('balanced', 'fixed'),
                    help='balanced: optimise the counterweights; fixed: use --counterweights '
-                        '(default: the config\'s mode)')
+                        "(default: the config's mode)")
     p.add_argument('--counterweights', nargs='+', type=float, metavar='MC',
                    help='fixed-mode counterweights, kg, one per cable (default zeros)')
     p.add_argument('--config', metavar='YAML',
-                   help='ROS 2 parameters file (default: the paper\'s robot, Table 1)')
+                   help="ROS 2 parameters file (default: the paper's robot, Table 1)")
     p.add_argument('--samples', type=int, default=101, metavar='N',
                    help='uniform trajectory samples in the JSON output (default 101)')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')

@@ -1,4 +1,5 @@
-"""ROS-free core of cable_balance_planner: model, optimal control, solver (numpy, scipy, CasADi).
+"""
+ROS-free core of cable_balance_planner: model, optimal control, solver (numpy, scipy, CasADi).
 
 Nothing in this package imports rclpy.
 """

@@ -1,4 +1,5 @@
-"""The two-point boundary value problem of optimal balancing and its solution, eqs. (28)-(37).
+"""
+The two-point boundary value problem of optimal balancing and its solution, eqs. (28)-(37).
 
 Pipeline, in order: `minimum_jerk` and `initial_guess` (a motion, torques by inverse
 dynamics, co-states through the inverse control law, the best counterweights for that
@@ -18,10 +19,17 @@ from scipy.optimize import lsq_linear
 
 from .pmp import N_CORE
 
+# Mesh limit of each attempt before the last: a solve that needs more nodes than this has
+# usually lost its way, and a continuation finds the solution faster.
+ATTEMPT_NODES = 600
+# Motion-time continuations tried in turn when the direct attempt fails: fractions of tf.
+CONTINUATION_LADDERS = ((0.5, 0.75, 1.0), (0.7, 0.85, 1.0), (1.3, 1.15, 1.0))
+
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """Tuning of the indirect solver.
+    """
+    Tuning of the indirect solver.
 
     Attributes
     ----------
@@ -39,6 +47,7 @@ class SolverOptions:
         Tolerance on the sensitivity dJ/dmc_i, (N m)^2 s / kg, in the active-set KKT check.
     max_active_set_iterations : int
         Largest number of BVP solves of the active set loop.
+
     """
 
     tol: float = 1e-4
@@ -81,17 +90,22 @@ class _BudgetExceeded(Exception):
 
 
 def minimum_jerk(start, goal, final_time, t):
-    """Minimum-jerk motion between rest points, the motion of the initial guess.
+    """
+    Minimum-jerk motion between rest points, the motion of the initial guess.
 
     Parameters
     ----------
     start, goal : ndarray, shape (3,)
+        Rest positions at t = 0 and t = final_time.
     final_time : float
+        Motion time tf.
     t : ndarray, shape (m,)
+        Times in [0, tf].
 
     Returns
     -------
     X, X_dot, X_ddot : ndarray, shape (3, m)
+
     """
     s = t / final_time
     d = (np.asarray(goal) - np.asarray(start))[:, None]
@@ -102,7 +116,8 @@ def minimum_jerk(start, goal, final_time, t):
 
 
 def best_counterweights(model, X, X_dot, X_ddot, t, mc_max):
-    """Counterweights minimising J for a given motion, within 0 <= mc <= mc_max.
+    """
+    Counterweights minimising J for a given motion, within 0 <= mc <= mc_max.
 
     The inverse-dynamics torques are affine in mc, so J(mc) is a quadratic and its bounded
     minimum a linear least-squares problem (trapezoidal weights on the nodes t).
@@ -111,6 +126,7 @@ def best_counterweights(model, X, X_dot, X_ddot, t, mc_max):
     -------
     mc : ndarray, shape (n,)
     at_bound : ndarray of bool, shape (n,)
+
     """
     n = model.robot.n_cables
     tau0 = model.inverse_dynamics(X, X_dot, X_ddot, np.zeros(n))
@@ -124,7 +140,8 @@ def best_counterweights(model, X, X_dot, X_ddot, t, mc_max):
 
 
 def initial_guess(system, model, start, goal, final_time, mc, t):
-    """Initial guess of y on the mesh t from the minimum-jerk motion.
+    """
+    Build the initial guess of y on the mesh t from the minimum-jerk motion.
 
     Torques come from inverse dynamics, psi_2 from the inverse control law
     psi_2 = 2 M_t (J^T J)^{-1} J^T tau (eq. 27), psi_1 from the psi_2 equation
@@ -133,13 +150,14 @@ def initial_guess(system, model, start, goal, final_time, mc, t):
     Returns
     -------
     ndarray, shape (12 + n, m)
+
     """
     X, X_dot, X_ddot = minimum_jerk(start, goal, final_time, t)
     tau = model.inverse_dynamics(X, X_dot, X_ddot, mc)
     psi_2 = system.costates_from_torques(X, tau, mc)
     y = np.zeros((system.n_y, t.size))
     y[0:3], y[3:6], y[9:12] = X, X_dot, psi_2
-    f = system.fun(y, mc)                      # with psi_1 = 0: f[9:12] = -d(psi_2^T X_ddot)/dX_dot
+    f = system.fun(y, mc)          # psi_1 = 0 here: f[9:12] = -d(psi_2^T X_ddot)/dX_dot
     y[6:9] = f[9:12] - np.gradient(psi_2, t, axis=1, edge_order=2)
     f = system.fun(y, mc)
     mu_dot = f[N_CORE:]
@@ -148,11 +166,13 @@ def initial_guess(system, model, start, goal, final_time, mc, t):
 
 
 def boundary_conditions(ya, yb, start, goal, free):
-    """Residuals of eqs. (29) and (37): rest at start and goal, mu(0) = 0, mu_free(tf) = 0.
+    """
+    Residuals of eqs. (29) and (37): rest at start and goal, mu(0) = 0, mu_free(tf) = 0.
 
     Returns
     -------
     ndarray, shape (12 + n + k,) with k = free.sum()
+
     """
     return np.concatenate([ya[0:3] - start, ya[3:6], yb[0:3] - goal, yb[3:6],
                            ya[N_CORE:], yb[N_CORE:][free]])
@@ -170,13 +190,16 @@ def bc_jacobian(n_y, free):
     return dbc_dya, dbc_dyb, np.zeros((n_y + k, k))
 
 
-def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline):
-    """Solve the BVP once with mc[free] unknown and mc[~free] held at their values.
+def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_nodes=None):
+    """
+    Solve the BVP once with mc[free] unknown and mc[~free] held at their values.
 
     Parameters
     ----------
     system : CanonicalSystem
+        The canonical equations and their Jacobians.
     start, goal : ndarray, shape (3,)
+        Rest positions at the ends of the motion.
     t : ndarray, shape (m,)
         Initial mesh on [0, tf].
     y : ndarray, shape (12 + n, m)
@@ -184,13 +207,18 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline):
     mc : ndarray, shape (n,)
         Counterweights: initial values of the free ones, fixed values of the others.
     free : ndarray of bool, shape (n,)
+        True where mc_i is an unknown parameter of the BVP.
     options : SolverOptions
+        Tolerances and mesh limits.
     deadline : float
         time.perf_counter() value after which the solve is abandoned.
+    max_nodes : int, optional
+        Mesh limit of this solve; default ``options.max_nodes``.
 
     Returns
     -------
     BVPSolution
+
     """
     mc = np.array(mc, dtype=float)
     free = np.asarray(free, dtype=bool)
@@ -227,7 +255,7 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline):
         with np.errstate(all='ignore'):
             sol = solve_bvp(fun, bc, t, y, p=mc[free] if k else None, fun_jac=fun_jac,
                             bc_jac=bc_jac, tol=options.tol, bc_tol=options.bc_tol,
-                            max_nodes=options.max_nodes)
+                            max_nodes=max_nodes or options.max_nodes)
     except _BudgetExceeded:
         return BVPSolution('time_budget', f'no convergence within the time budget of '
                            f'{options.time_budget:g} s', None, mc, free, 0, 0)
@@ -240,46 +268,30 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline):
     return BVPSolution(status, sol.message, sol, mc_out, free, sol.niter, sol.x.size)
 
 
-def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed=None,
-                    mc_max=np.inf):
-    """Solve the optimal-control problem in fixed or balanced mode.
+def active_set(system, start, goal, t, y, mc, free, options, deadline, *, balanced,
+               mc_max=np.inf, max_nodes=None):
+    """
+    Solve the BVP from a guess and, in balanced mode, settle the counterweight bounds.
 
-    Parameters
-    ----------
-    system : CanonicalSystem
-    model : RobotModel
-    start, goal : ndarray, shape (3,)
-    final_time : float
-    options : SolverOptions
-    mc_fixed : ndarray, shape (n,), optional
-        Counterweights held fixed (fixed mode). None: balanced mode, 0 <= mc <= mc_max.
-    mc_max : float
-        Upper counterweight bound of the balanced mode, kg.
+    Balanced mode is a primal active set over 0 <= mc_i <= mc_max: a free mass that leaves
+    its interval is held at the bound it crossed; a held mass is freed again when the KKT
+    condition fails, read from the sensitivity dJ/dmc_i = -mu_i(tf) (eq. 36 with
+    mu_i(0) = 0): at the lower bound J must not decrease inwards (dJ/dmc_i >= -kkt_tol), at
+    the upper bound dJ/dmc_i <= kkt_tol.
 
     Returns
     -------
     BVPSolution
-        Of the last solve; ``status`` is 'success' only if the BVP converged and, in balanced
-        mode, the active set satisfies the KKT conditions.
+
     """
-    deadline = time.perf_counter() + options.time_budget
-    n = system.n_cables
-    t = np.linspace(0.0, final_time, options.initial_nodes)
-    if mc_fixed is not None:
-        mc = np.asarray(mc_fixed, dtype=float)
-        y = initial_guess(system, model, start, goal, final_time, mc, t)
-        return solve_fixed_set(system, start, goal, t, y, mc, np.zeros(n, bool), options,
-                               deadline)
-    motion = minimum_jerk(start, goal, final_time, t)
-    mc, at_bound = best_counterweights(model, *motion, t, mc_max)
-    free = ~at_bound
-    y = initial_guess(system, model, start, goal, final_time, mc, t)
+    free = np.asarray(free, dtype=bool).copy()
     iterations = 0
-    for _ in range(options.max_active_set_iterations):
-        result = solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline)
+    for _ in range(options.max_active_set_iterations if balanced else 1):
+        result = solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline,
+                                 max_nodes=max_nodes)
         iterations += result.iterations
         result.iterations = iterations
-        if result.status != 'success':
+        if result.status != 'success' or not balanced:
             return result
         mc, t, y = result.mc, result.sol.x, result.sol.y
         low, high = free & (mc < 0.0), free & (mc > mc_max)
@@ -287,7 +299,7 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
             mc = np.clip(mc, 0.0, mc_max)
             free = free & ~low & ~high
             continue
-        dJ_dmc = -y[N_CORE:, -1]                  # mu(tf) = -dJ/dmc
+        dJ_dmc = -y[N_CORE:, -1]
         wrong = ~free & (((mc <= 0.0) & (dJ_dmc < -options.kkt_tol))
                          | ((mc >= mc_max) & (dJ_dmc > options.kkt_tol)))
         if not wrong.any():
@@ -297,3 +309,107 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
     result.message = (f'the counterweight active set did not settle within '
                       f'{options.max_active_set_iterations} solves')
     return result
+
+
+def rescale_time(sol, final_time):
+    """
+    Stretch a solution of another motion time to `final_time`: a continuation guess.
+
+    Positions and co-states keep their values at equal fractions of the motion; velocities
+    scale with the inverse of the time.
+
+    Returns
+    -------
+    t : ndarray, shape (m,)
+    y : ndarray, shape (12 + n, m)
+
+    """
+    ratio = sol.x[-1] / final_time
+    y = sol.y.copy()
+    y[3:6] *= ratio
+    return sol.x / ratio, y
+
+
+def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed=None,
+                    mc_max=np.inf):
+    """
+    Solve the optimal-control problem in fixed or balanced mode, robustly.
+
+    The first attempt starts from `initial_guess` at `final_time` with a mesh of at most
+    `ATTEMPT_NODES` nodes. If it fails, continuations in the motion time follow: the
+    problem is solved for a shorter (or longer) motion, whose solution, stretched by
+    `rescale_time`, starts the next step of the `CONTINUATION_LADDERS` towards `final_time`.
+    A last direct attempt may use the full ``options.max_nodes``. All of it stops at the
+    time budget.
+
+    Parameters
+    ----------
+    system : CanonicalSystem
+        The canonical equations and their Jacobians.
+    model : RobotModel
+        The robot's dynamics, for the initial guess.
+    start, goal : ndarray, shape (3,)
+        Rest positions at the ends of the motion.
+    final_time : float
+        Motion time tf.
+    options : SolverOptions
+        Tolerances, mesh limits and the time budget.
+    mc_fixed : ndarray, shape (n,), optional
+        Counterweights held fixed (fixed mode). None: balanced mode, 0 <= mc <= mc_max.
+    mc_max : float
+        Upper counterweight bound of the balanced mode, kg.
+
+    Returns
+    -------
+    BVPSolution
+        Of the successful or, on failure, the first attempt; ``status`` is 'success' only if
+        the BVP converged and, in balanced mode, the active set satisfies the KKT conditions.
+
+    """
+    deadline = time.perf_counter() + options.time_budget
+    balanced = mc_fixed is None
+    attempt_nodes = min(ATTEMPT_NODES, options.max_nodes)
+
+    def from_guess(tf, max_nodes):
+        t = np.linspace(0.0, tf, options.initial_nodes)
+        if balanced:
+            mc, at_bound = best_counterweights(model, *minimum_jerk(start, goal, tf, t), t,
+                                               mc_max)
+        else:
+            mc, at_bound = np.asarray(mc_fixed, dtype=float), np.ones(system.n_cables, bool)
+        y = initial_guess(system, model, start, goal, tf, mc, t)
+        return active_set(system, start, goal, t, y, mc, ~at_bound, options, deadline,
+                          balanced=balanced, mc_max=mc_max, max_nodes=max_nodes)
+
+    first = from_guess(final_time, attempt_nodes)
+    iterations = first.iterations
+    if first.status == 'success':
+        return first
+    for ladder in CONTINUATION_LADDERS:
+        if first.status == 'time_budget' or time.perf_counter() > deadline:
+            break
+        result = from_guess(ladder[0] * final_time, attempt_nodes)
+        iterations += result.iterations
+        for fraction in ladder[1:]:
+            if result.status != 'success':
+                break
+            t, y = rescale_time(result.sol, fraction * final_time)
+            result = active_set(system, start, goal, t, y, result.mc, result.free, options,
+                                deadline, balanced=balanced, mc_max=mc_max,
+                                max_nodes=attempt_nodes)
+            iterations += result.iterations
+        if result.status == 'success':
+            result.iterations = iterations
+            return result
+    if options.max_nodes > attempt_nodes and time.perf_counter() < deadline:
+        result = from_guess(final_time, options.max_nodes)
+        iterations += result.iterations
+        if result.status == 'success':
+            result.iterations = iterations
+            return result
+    if time.perf_counter() > deadline and first.status != 'time_budget':
+        first.status = 'time_budget'
+        first.message = (f'no convergence within the time budget of {options.time_budget:g} '
+                         f's (first attempt: {first.message})')
+    first.iterations = iterations
+    return first

@@ -1,4 +1,5 @@
-"""Compile CasADi functions to C once and reuse the shared library from a disk cache.
+"""
+Compile CasADi functions to C once and reuse the shared library from a disk cache.
 
 CasADi's virtual machine evaluates the canonical system's Jacobian about ten times slower
 than the same expressions compiled to C (README, "Why CasADi"). `compile_functions`
@@ -40,11 +41,13 @@ def jit_enabled():
 
 
 def compile_functions(functions, name):
-    """Return `functions` compiled to C, or unchanged when that is not possible.
+    """
+    Return `functions` compiled to C, or unchanged when that is not possible.
 
     Parameters
     ----------
     functions : list of casadi.Function
+        Functions with distinct names.
     name : str
         Prefix of the generated file names.
 
@@ -52,6 +55,7 @@ def compile_functions(functions, name):
     -------
     dict
         Function name -> casadi.Function (compiled or the original).
+
     """
     originals = {f.name(): f for f in functions}
     if not jit_enabled():

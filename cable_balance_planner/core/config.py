@@ -1,4 +1,5 @@
-"""The one place where `config/robot.yaml` becomes RobotParameters and SolverOptions.
+"""
+The one place where `config/robot.yaml` becomes RobotParameters and SolverOptions.
 
 The file is a ROS 2 parameters file::
 
@@ -135,13 +136,15 @@ def config_from_params(params):
 
 
 def load_config(path):
-    """Read a ROS 2 parameters file and return its PlannerConfig.
+    """
+    Read a ROS 2 parameters file and return its PlannerConfig.
 
     Raises
     ------
     ValueError
         If the file cannot be read, is not YAML of the expected form, or holds an invalid
         or unknown parameter; the message names the file and the problem.
+
     """
     import yaml
 

@@ -1,4 +1,5 @@
-"""Kinematics and dynamics of the suspended cable robot, eqs. (1)-(18).
+"""
+Kinematics and dynamics of the suspended cable robot, eqs. (1)-(18).
 
 This module is the one statement of the model. Every function takes CasADi symbols for a
 single time instant and a `symbolic_robot` (whose parameters are symbols too) and returns
@@ -92,7 +93,8 @@ def generalized_force(X, X_dot, X_ddot, mc, robot):
 
 
 def cable_tensions(X, X_dot, X_ddot, tau, mc, robot):
-    """T = (tau - j' beta_ddot - c beta_dot + r Mc (g + L_ddot)) / r, eq. (15).
+    """
+    T = (tau - j' beta_ddot - c beta_dot + r Mc (g + L_ddot)) / r, eq. (15).
 
     With beta_dot = -J X_dot / r and L_ddot = J_dot X_dot + J X_ddot (eqs. 5-7).
     """
@@ -105,7 +107,8 @@ def cable_tensions(X, X_dot, X_ddot, tau, mc, robot):
 
 
 def minimum_norm_torques(J, W):
-    """Torques tau solving -J^T tau = W with the least norm (tau in the range of J).
+    """
+    Torques tau solving -J^T tau = W with the least norm (tau in the range of J).
 
     For n = 3 cables this is tau = -J^{-T} W; for n > 3 the pseudo-inverse solution.
     """
@@ -113,7 +116,8 @@ def minimum_norm_torques(J, W):
 
 
 def symbolic_robot(n):
-    """Robot with symbolic parameters for n cables, and its parameter vector theta.
+    """
+    Robot with symbolic parameters for n cables, and its parameter vector theta.
 
     Returns
     -------
@@ -121,6 +125,7 @@ def symbolic_robot(n):
         n_cables, P (n, 3), L0 (n,), mass, pulley_radius, pulley_inertia, damping, gravity.
     theta : casadi.SX, shape (3 n + 5,)
         [P row by row, m, r, j', c, g], the layout of `robot_theta`.
+
     """
     theta = ca.SX.sym('theta', 3 * n + 5)
     P = ca.reshape(theta[0:3 * n], 3, n).T
@@ -136,5 +141,3 @@ def robot_theta(robot):
     return np.concatenate([robot.P.ravel(), [robot.mass, robot.pulley_radius,
                                              robot.pulley_inertia, robot.damping,
                                              robot.gravity]]).reshape(-1, 1)
-
-

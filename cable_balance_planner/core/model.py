@@ -1,4 +1,5 @@
-"""Numerical, vectorised evaluation of the robot model of `dynamics.py`.
+"""
+Numerical, vectorised evaluation of the robot model of `dynamics.py`.
 
 Every method takes arrays with one column per time node and returns arrays of the same
 layout (scipy's ``(n, m)`` convention). The CasADi functions are built and compiled once per
@@ -46,11 +47,13 @@ def column(v):
 
 
 class RobotModel:
-    """Kinematics and dynamics of one robot, evaluated over time nodes.
+    """
+    Kinematics and dynamics of one robot, evaluated over time nodes.
 
     Parameters
     ----------
     robot : RobotParameters
+
     """
 
     def __init__(self, robot):
@@ -69,7 +72,7 @@ class RobotModel:
                                                       self.theta))
 
     def inverse_dynamics_mc(self, X, X_dot, X_ddot, mc):
-        """Derivative dtau/dmc, ndarray shape (n, n, m); tau is affine in mc."""
+        """Return dtau/dmc, ndarray shape (n, n, m); tau is affine in mc."""
         m, n = np.shape(X)[1], self.robot.n_cables
         out = np.array(self._fns['inverse_dynamics_mc'](X, X_dot, X_ddot, column(mc),
                                                         self.theta))

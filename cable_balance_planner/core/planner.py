@@ -15,12 +15,14 @@ MODES = ('balanced', 'fixed')
 
 
 def check_request(robot, start, goal, final_time, mode, counterweights):
-    """Validate a plan request; return (start, goal, final_time, counterweights or None).
+    """
+    Validate a plan request; return (start, goal, final_time, counterweights or None).
 
     Raises
     ------
     ValueError
         Naming the argument and what is wrong with it.
+
     """
     if mode not in MODES:
         raise ValueError(f"mode must be 'balanced' or 'fixed', got {mode!r}")
@@ -54,7 +56,8 @@ def check_request(robot, start, goal, final_time, mode, counterweights):
 
 def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot=None,
          compare=True, **solver_options):
-    """Plan an optimal point-to-point motion, with optimal counterweights in balanced mode.
+    """
+    Plan an optimal point-to-point motion, with optimal counterweights in balanced mode.
 
     Minimises J = integral_0^tf sum(tau_i^2) dt (eq. 32) between rest at `start` and rest
     at `goal` by the indirect method (eqs. 23-37).
@@ -87,6 +90,7 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     ValueError
         For a malformed request: a point outside the workspace, tf <= 0, NaN, a vector of
         the wrong length, an unknown option.
+
     """
     robot = paper_robot() if robot is None else robot
     unknown = set(solver_options) - set(SolverOptions.__dataclass_fields__)

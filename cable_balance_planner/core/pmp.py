@@ -1,4 +1,5 @@
-"""Pontryagin minimum principle for optimal balancing, eqs. (19)-(37).
+"""
+Pontryagin minimum principle for optimal balancing, eqs. (19)-(37).
 
 The performance index is the control effort, eq. (32)::
 
@@ -71,7 +72,8 @@ def optimal_torques(y, mc, robot):
 
 
 def canonical_rhs(y, mc, robot):
-    """Right-hand side f(y, mc) of the state, co-state and mu equations, eqs. (24)-(26).
+    """
+    Right-hand side f(y, mc) of the state, co-state and mu equations, eqs. (24)-(26).
 
     The partial derivatives of H are taken at fixed tau and the control law is substituted
     afterwards, which equals differentiating the reduced Hamiltonian since H_tau = 0.
@@ -107,7 +109,8 @@ def _canonical_functions(n):
 
 
 class CanonicalSystem:
-    """The BVP right-hand side and its exact Jacobians for one robot, vectorised over nodes.
+    """
+    The BVP right-hand side and its exact Jacobians for one robot, vectorised over nodes.
 
     Parameters
     ----------
@@ -118,6 +121,7 @@ class CanonicalSystem:
     ``fun(y, mc)`` returns f, shape (n_y, m); ``fun_jac(y, mc)`` returns df_dy, shape
     (n_y, n_y, m), and df_dmc, shape (n_y, n_c, m), where n_y = 12 + n_c. All come from the
     single CasADi expression of `canonical_rhs`, differentiated by automatic differentiation.
+
     """
 
     def __init__(self, robot):

@@ -41,7 +41,7 @@ def summary(result):
 
 
 def to_json_dict(result, samples=101):
-    """The JSON object of the offline planner (DESIGN.md), trajectory included on success."""
+    """Return the JSON object of the offline planner (DESIGN.md), with the trajectory."""
     out = summary(result)
     if result.success:
         tr = result.sample(samples)
@@ -53,7 +53,7 @@ def to_json_dict(result, samples=101):
 
 
 def format_table(result):
-    """A table like the paper's Tables 3-4: objectives, reduction, counterweights, tensions."""
+    """Format a table like the paper's Tables 3-4: objectives, counterweights, tensions."""
     fmt = _vector
     lines = [f'plan {fmt(result.start)} -> {fmt(result.goal)} m in {result.final_time:g} s, '
              f'mode {result.mode}: {result.status}']

@@ -13,7 +13,8 @@ TENSION_SEARCH_POINTS = 16
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Trajectory sampled at times t (one column per sample).
+    """
+    Trajectory sampled at times t (one column per sample).
 
     Attributes
     ----------
@@ -28,6 +29,7 @@ class Trajectory:
         Pulley angles and rates, eq. (5).
     L, L_dot, L_ddot : ndarray, shape (n, m)
         Cable lengths and rates, eq. (2).
+
     """
 
     t: np.ndarray
@@ -45,7 +47,8 @@ class Trajectory:
 
 
 def evaluate(system, model, sol, mc, t):
-    """Evaluate the continuous solution `sol` (a callable y(t)) at times t.
+    """
+    Evaluate the continuous solution `sol` (a callable y(t)) at times t.
 
     Accelerations come from the dynamics (eq. 31) at the interpolated state, torques from
     the control law (eq. 27), never from differentiating the interpolant.
@@ -74,7 +77,8 @@ def objective(system, sol, mc, mesh):
 
 
 def minimum_tensions(system, model, sol, mc, mesh):
-    """Smallest tension of each cable and when it occurs, eq. (15).
+    """
+    Smallest tension of each cable and when it occurs, eq. (15).
 
     A dense search (`TENSION_SEARCH_POINTS` per mesh interval) finds the smallest sample,
     which a parabola through it and its neighbours refines.
@@ -82,6 +86,7 @@ def minimum_tensions(system, model, sol, mc, mesh):
     Returns
     -------
     T_min, t_min : ndarray, shape (n,)
+
     """
     h = np.diff(mesh)
     s = np.arange(TENSION_SEARCH_POINTS) / TENSION_SEARCH_POINTS
@@ -105,7 +110,8 @@ def minimum_tensions(system, model, sol, mc, mesh):
 
 @dataclass
 class PlanResult:
-    """Result of `plan`: status, objective, counterweights and the continuous trajectory.
+    """
+    Result of `plan`: status, objective, counterweights and the continuous trajectory.
 
     Attributes
     ----------
@@ -138,6 +144,7 @@ class PlanResult:
     max_residual : float
         Largest relative collocation residual of the final mesh.
     mesh : ndarray, shape (m,)
+
     """
 
     success: bool

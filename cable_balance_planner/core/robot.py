@@ -1,4 +1,5 @@
-"""Robot parameters of the spatial suspended cable robot (paper Table 1, eq. (1)).
+"""
+Robot parameters of the spatial suspended cable robot (paper Table 1, eq. (1)).
 
 `RobotParameters` is a frozen, validated dataclass: the one description of a robot that the
 model, the solver, the CLI and the node share. `from_params` builds it from the flat
@@ -18,7 +19,8 @@ MAX_JACOBIAN_CONDITION = 1e6
 
 
 def triangle_anchors(a, h):
-    """Return the paper's pulley points P1, P2, P3, eq. (1).
+    """
+    Return the paper's pulley points P1, P2, P3, eq. (1).
 
     Parameters
     ----------
@@ -31,6 +33,7 @@ def triangle_anchors(a, h):
     -------
     ndarray, shape (3, 3)
         One anchor per row.
+
     """
     b = math.sqrt(a ** 2 - (a / 2.0) ** 2)
     return np.array([[-a / 2.0, -b / 3.0, h],
@@ -59,7 +62,8 @@ def _cross(o, a, b):
 
 @dataclass(frozen=True)
 class RobotParameters:
-    """Physical parameters of an n-cable suspended robot (paper Table 1).
+    """
+    Physical parameters of an n-cable suspended robot (paper Table 1).
 
     Attributes
     ----------
@@ -79,6 +83,7 @@ class RobotParameters:
         Upper bound mc_max of each counterweight, kg (``inf``: unbounded). The lower bound is 0.
     min_tension : float
         Smallest admissible cable tension, N (a cable can only pull).
+
     """
 
     anchors: tuple = field(default_factory=lambda: tuple(map(tuple, triangle_anchors(2.0, 1.5))))
@@ -121,7 +126,7 @@ class RobotParameters:
 
     @property
     def n_cables(self):
-        """Number of cables n."""
+        """Return the number of cables n."""
         return len(self.anchors)
 
     @property
@@ -131,11 +136,12 @@ class RobotParameters:
 
     @property
     def L0(self):
-        """Initial cable lengths L0_i = ||P_i||, ndarray shape (n,) (eq. 5)."""
+        """Return the initial cable lengths L0_i = ||P_i||, ndarray shape (n,) (eq. 5)."""
         return np.linalg.norm(self.P, axis=1)
 
     def check_position(self, X, name='position'):
-        """Return X as a float array if it is a reachable end-effector position.
+        """
+        Return X as a float array if it is a reachable end-effector position.
 
         A reachable point lies strictly inside the anchors' horizontal convex hull, strictly
         below the lowest anchor, and has a well-conditioned Jacobian J (eq. 3).
@@ -144,6 +150,7 @@ class RobotParameters:
         ------
         ValueError
             With a message naming `name` and what is wrong.
+
         """
         try:
             X = np.array(X, dtype=float)

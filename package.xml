@@ -1,0 +1,38 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>cable_balance_planner</name>
+  <version>0.1.0</version>
+  <description>
+    Optimal point-to-point trajectory planning and optimal counterweight balancing of spatial
+    suspended cable robots by the indirect method (Pontryagin minimum principle, two-point
+    boundary value problem solved with scipy.integrate.solve_bvp), after Vezvari and Nikoobin
+    (2017). Publishes pulley torque and cable tension trajectories and counterweights, and
+    records requests and results as MCAP.
+  </description>
+  <maintainer email="cable-balance-planner@example.com">cable_balance_planner developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>rmw_fastrtps_cpp</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>casadi-pip</exec_depend>
+  <!-- mcap (MCAP recording) has no confirmed rosdep key: it is installed from PyPI by setup.py -->
+
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
