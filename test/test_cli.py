@@ -1,0 +1,199 @@
+"""
+The offline planner as a user runs it: the installed console script in a subprocess.
+
+Also the configuration file (config/robot.yaml) and its error messages.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+from cable_balance_planner.core.config import config_from_params, load_config
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+CONFIG = os.path.join(HERE, '..', 'config', 'robot.yaml')
+PLAN = os.path.join(os.path.dirname(sys.executable), 'cable-balance-plan')
+PATH1 = ['--start', '0.5', '-0.3', '1.1', '--goal', '-0.1', '0.45', '0.3',
+         '--final-time', '1']
+JSON_KEYS = {'status', 'mode', 'objective', 'objective_unbalanced', 'counterweights', 'start',
+             'goal', 'final_time', 'min_tension', 'tension_feasible', 'active_bounds',
+             'solve_time_ms', 'trajectory'}
+TRAJECTORY_KEYS = {'t', 'position', 'velocity', 'acceleration', 'torque', 'tension',
+                   'pulley_angle', 'cable_length'}
+
+
+def run(*args):
+    return subprocess.run([PLAN, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_console_script_is_installed():
+    assert os.access(PLAN, os.X_OK), f'{PLAN} missing: pip install the package first'
+
+
+@pytest.fixture(scope='module')
+def path1_json():
+    proc = run(*PATH1, '--json', '--samples', '11', '--config', CONFIG)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+def test_json_contract(path1_json):
+    out = path1_json
+    assert JSON_KEYS <= set(out)
+    assert out['status'] == 'success' and out['mode'] == 'balanced'
+    assert_allclose(out['counterweights'], [0.9420, 0.0908, 2.0961], atol=1e-3)
+    assert abs(out['objective'] / 0.1600 - 1) < 0.01
+    assert abs(out['objective_unbalanced'] / 0.6186 - 1) < 0.01
+    assert out['start'] == [0.5, -0.3, 1.1] and out['goal'] == [-0.1, 0.45, 0.3]
+    assert out['final_time'] == 1.0 and out['tension_feasible'] is True
+    assert out['active_bounds'] == [] and out['solve_time_ms'] > 0
+    tr = out['trajectory']
+    assert set(tr) == TRAJECTORY_KEYS
+    assert tr['t'][0] == 0.0 and tr['t'][-1] == 1.0 and len(tr['t']) == 11
+    assert_allclose(np.diff(tr['t']), 0.1, rtol=1e-12)
+    for key in TRAJECTORY_KEYS - {'t'}:
+        assert np.shape(tr[key]) == (11, 3), key
+    assert_allclose(tr['position'][0], [0.5, -0.3, 1.1], atol=1e-10)
+    assert_allclose(tr['position'][-1], [-0.1, 0.45, 0.3], atol=1e-10)
+    assert_allclose(out['min_tension'], np.min(tr['tension']), atol=0.5)
+    assert out['min_tension'] <= np.min(tr['tension']) + 1e-9
+
+
+def test_json_torques_integrate_to_the_objective():
+    proc = run(*PATH1, '--json', '--samples', '2001', '--no-compare')
+    out = json.loads(proc.stdout)
+    tau = np.array(out['trajectory']['torque'])
+    J = np.trapezoid(np.sum(tau ** 2, axis=1), out['trajectory']['t'])
+    assert abs(J / out['objective'] - 1) < 1e-5
+    assert out['objective_unbalanced'] is None
+
+
+def test_fixed_mode_with_counterweights():
+    proc = run(*PATH1, '--json', '--mode', 'fixed', '--counterweights', '0.942', '0.0908',
+               '2.0961', '--samples', '3')
+    out = json.loads(proc.stdout)
+    assert proc.returncode == 0 and out['mode'] == 'fixed'
+    assert out['counterweights'] == [0.942, 0.0908, 2.0961]
+    assert abs(out['objective'] / 0.1600 - 1) < 0.01
+
+
+def test_table_output():
+    proc = run(*PATH1)
+    assert proc.returncode == 0, proc.stderr
+    assert 'objective J unbalanced      0.6158' in proc.stdout
+    assert 'objective J balanced        0.1591' in proc.stdout
+    assert 'reduction                   74.2 %' in proc.stdout
+    assert 'mc1 = 0.9420  mc2 = 0.0908  mc3 = 2.0961 kg' in proc.stdout
+
+
+def test_solver_failure_exits_1_with_a_status(tmp_path):
+    config = tmp_path / 'robot.yaml'
+    config.write_text('cable_balance_planner:\n  ros__parameters:\n'
+                      '    solver: {time_budget: 1.0e-5}\n')
+    proc = run(*PATH1, '--json', '--config', str(config))
+    assert proc.returncode == 1
+    out = json.loads(proc.stdout)
+    assert out['status'] == 'time_budget' and out['objective'] is None
+    assert 'trajectory' not in out and proc.stderr == ''
+
+
+BAD_INPUT = [
+    (['--start', '0.5', '-0.3', '1.6', '--goal', '0', '0', '1', '--final-time', '1'],
+     'start (0.5, -0.3, 1.6) is outside the workspace: z = 1.6 m must be below the lowest '
+     'anchor height 1.5 m'),
+    (['--start', '0', '0', '1', '--goal', '5', '0', '1', '--final-time', '1'],
+     "goal (5, 0, 1) is outside the workspace: (x, y) must lie inside the anchors' "
+     'horizontal hull'),
+    (['--start', '0', '0', 'nan', '--goal', '0', '0', '1', '--final-time', '1'],
+     'start must be finite, got (0, 0, nan)'),
+    (PATH1[:-1] + ['0'], 'final_time must be finite and > 0 s, got 0'),
+    (PATH1[:-1] + ['-2'], 'final_time must be finite and > 0 s, got -2'),
+    (['--start', '0', '0', '--goal', '0', '0', '1', '--final-time', '1'],
+     'argument --start: expected 3 arguments'),
+    (PATH1 + ['--mode', 'fixed', '--counterweights', '1', '2'],
+     'counterweights must be 3 numbers (kg), one per cable, got shape (2,)'),
+    (PATH1 + ['--counterweights', '1', '2', '3'],
+     "counterweights are given only in mode 'fixed'; mode 'balanced' finds them"),
+    (PATH1 + ['--config', '/nonexistent/robot.yaml'],
+     'cannot read config /nonexistent/robot.yaml: No such file or directory'),
+    (PATH1 + ['--samples', '1'], '--samples must be >= 2, got 1'),
+    (PATH1[:-2], 'the following arguments are required: --final-time'),
+]
+
+
+@pytest.mark.parametrize('args, message', BAD_INPUT)
+def test_bad_input_exits_2_with_one_line(args, message):
+    proc = run(*args, '--json')
+    assert proc.returncode == 2
+    assert proc.stdout == ''
+    assert proc.stderr == f'cable-balance-plan: error: {message}\n'
+
+
+BAD_CONFIGS = [
+    ('robot: [1, 2', 'is not valid YAML'),
+    ('other_node:\n  ros__parameters: {}', "must hold 'cable_balance_planner: ros__parameters"),
+    ('cable_balance_planner:\n  ros__parameters:\n    robot: {mass: -3.0}',
+     'robot.mass must be finite and > 0, got -3.0'),
+    ('cable_balance_planner:\n  ros__parameters:\n    robot: {pulley_radius: 0.0}',
+     'robot.pulley_radius must be finite and > 0, got 0.0'),
+    ('cable_balance_planner:\n  ros__parameters:\n    robot: {mass: heavy}',
+     "robot.mass must be a number, got 'heavy'"),
+    ('cable_balance_planner:\n  ros__parameters:\n    robot: {masss: 3.0}',
+     'unknown parameter(s): robot.masss'),
+    ('cable_balance_planner:\n  ros__parameters:\n    robot: {anchors: [0.0, 1.0]}',
+     'robot.anchors must hold 3 n numbers (x, y, z of each anchor, n >= 3), got 2'),
+    ('cable_balance_planner:\n  ros__parameters:\n'
+     '    robot: {anchors: [0., 0., 1., 1., 1., 1., 2., 2., 1.]}',
+     'robot.anchors must not be collinear seen from above'),
+    ('cable_balance_planner:\n  ros__parameters:\n    robot: {counterweight_max: -1.0}',
+     'robot.counterweight_max must be >= 0 (inf: unbounded), got -1.0'),
+    ('cable_balance_planner:\n  ros__parameters:\n    solver: {max_nodes: 5}',
+     'solver.max_nodes must be an integer >= 10, got 5'),
+]
+
+
+@pytest.mark.parametrize('text, message', BAD_CONFIGS)
+def test_bad_config_exits_2(tmp_path, text, message):
+    config = tmp_path / 'robot.yaml'
+    config.write_text(text)
+    proc = run(*PATH1, '--config', str(config))
+    assert proc.returncode == 2 and proc.stdout == ''
+    assert proc.stderr.startswith(f'cable-balance-plan: error: config {config}')
+    assert message in proc.stderr and proc.stderr.count('\n') == 1
+    with pytest.raises(ValueError, match='^config '):
+        load_config(str(config))
+
+
+def test_shipped_config_is_the_paper_robot_and_the_defaults():
+    shipped = load_config(CONFIG)
+    defaults = config_from_params({})
+    assert shipped == defaults
+
+
+def test_explicit_anchors_make_a_four_cable_robot(tmp_path):
+    config = tmp_path / 'robot.yaml'
+    config.write_text('cable_balance_planner:\n  ros__parameters:\n    robot:\n'
+                      '      anchors: [-1.0, -1.0, 1.6, 1.1, -0.9, 1.5, 1.0, 1.0, 1.7, '
+                      '-0.9, 1.1, 1.5]\n      mass: 2.5\n')
+    proc = run('--start', '0.3', '-0.2', '0.9', '--goal', '-0.2', '0.3', '0.5',
+               '--final-time', '1.2', '--json', '--samples', '5', '--config', str(config))
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert len(out['counterweights']) == 4
+    assert np.shape(out['trajectory']['torque']) == (5, 4)
+
+
+def test_core_imports_no_rclpy():
+    code = ('import sys, cable_balance_planner, cable_balance_planner.cli\n'
+            'from cable_balance_planner import plan\n'
+            'plan((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0, compare=False)\n'
+            'bad = [m for m in sys.modules if m.split(".")[0] in ("rclpy", "rosidl_runtime_py")]\n'
+            'assert not bad, bad\n')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr

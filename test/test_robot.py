@@ -1,0 +1,56 @@
+"""RobotParameters validation and the workspace check of plan requests."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cable_balance_planner.core.robot import paper_robot, RobotParameters
+
+BAD_ROBOTS = [
+    (dict(anchors=((0, 0, 1), (1, 0, 1))), r'anchors must have shape \(n, 3\) with n >= 3, '
+                                           r'got \(2, 3\)'),
+    (dict(anchors=((0, 0, 1), (1, 0, 1), (0, 1, math.nan))), r'anchors must be finite'),
+    (dict(anchors='triangle'), r'anchors must be a list of \[x, y, z\] points'),
+    (dict(mass=0.0), r'mass must be finite and > 0, got 0.0'),
+    (dict(pulley_radius=-0.03), r'pulley_radius must be finite and > 0, got -0.03'),
+    (dict(pulley_inertia=-1e-3), r'pulley_inertia must be finite and >= 0, got -0.001'),
+    (dict(damping=math.inf), r'damping must be finite and >= 0, got inf'),
+    (dict(gravity=math.nan), r'gravity must be finite and > 0, got nan'),
+    (dict(counterweight_max=math.nan), r'counterweight_max must be >= 0'),
+    (dict(min_tension=math.inf), r'min_tension must be finite, got inf'),
+]
+
+
+@pytest.mark.parametrize('kwargs, message', BAD_ROBOTS)
+def test_invalid_robot_parameters(kwargs, message):
+    with pytest.raises(ValueError, match=f'^{message}'):
+        RobotParameters(**kwargs)
+
+
+def test_robot_is_frozen_and_hashable():
+    robot = paper_robot()
+    with pytest.raises(AttributeError):
+        robot.mass = 4.0
+    assert hash(robot) == hash(paper_robot()) and robot == paper_robot()
+    assert robot.n_cables == 3
+    np.testing.assert_allclose(robot.L0, np.linalg.norm(robot.P, axis=1))
+
+
+@pytest.mark.parametrize('X, message', [
+    ((0.0, 0.0, 1.5), 'must be below the lowest anchor height 1.5 m'),
+    ((0.0, 0.0, 1.4995), 'must be below the lowest anchor height'),
+    ((0.0, -0.58, 0.5), "must lie inside the anchors' horizontal hull"),
+    ((1.0, 0.0, 0.5), "must lie inside the anchors' horizontal hull"),
+    ((0.0, 0.0, math.inf), 'must be finite'),
+    ((0.0, 0.0, 0.5, 1.0), r'must be three numbers \[x, y, z\], got shape \(4,\)'),
+])
+def test_positions_outside_the_workspace(X, message):
+    with pytest.raises(ValueError, match=message):
+        paper_robot().check_position(X, 'goal')
+
+
+def test_positions_inside_the_workspace():
+    robot = paper_robot()
+    for X in ((0.0, 0.0, 0.0), (0.5, -0.3, 1.1), (0.0, 1.1, -3.0), (0.0, 0.0, 1.49)):
+        np.testing.assert_array_equal(robot.check_position(X), X)
