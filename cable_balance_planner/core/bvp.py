@@ -47,6 +47,9 @@ class SolverOptions:
         Tolerance on the sensitivity dJ/dmc_i, (N m)^2 s / kg, in the active-set KKT check.
     max_active_set_iterations : int
         Largest number of BVP solves of the active set loop.
+    exact_jacobians : bool
+        Give solve_bvp the exact Jacobians (default). False lets SciPy estimate them by
+        finite differences: slower, for benchmarks and diagnosis only.
 
     """
 
@@ -57,6 +60,7 @@ class SolverOptions:
     time_budget: float = 2.0
     kkt_tol: float = 1e-6
     max_active_set_iterations: int = 8
+    exact_jacobians: bool = True
 
     def __post_init__(self):
         for name in ('tol', 'bc_tol', 'time_budget', 'kkt_tol'):
@@ -70,6 +74,8 @@ class SolverOptions:
             if isinstance(value, bool) or int(value) != value or value < low:
                 raise ValueError(f'{name} must be an integer >= {low}, got {value}')
             object.__setattr__(self, name, int(value))
+        if not isinstance(self.exact_jacobians, bool):
+            raise ValueError(f'exact_jacobians must be True or False, got {self.exact_jacobians!r}')
 
 
 @dataclass
@@ -253,8 +259,11 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
 
     try:
         with np.errstate(all='ignore'):
-            sol = solve_bvp(fun, bc, t, y, p=mc[free] if k else None, fun_jac=fun_jac,
-                            bc_jac=bc_jac, tol=options.tol, bc_tol=options.bc_tol,
+            exact = options.exact_jacobians
+            sol = solve_bvp(fun, bc, t, y, p=mc[free] if k else None,
+                            fun_jac=fun_jac if exact else None,
+                            bc_jac=bc_jac if exact else None, tol=options.tol,
+                            bc_tol=options.bc_tol,
                             max_nodes=max_nodes or options.max_nodes)
     except _BudgetExceeded:
         return BVPSolution('time_budget', f'no convergence within the time budget of '
