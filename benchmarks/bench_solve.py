@@ -22,12 +22,11 @@ import sys
 import time
 import tracemalloc
 
+from cable_balance_planner import paper_robot, plan
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
-
-from cable_balance_planner import paper_robot, plan  # noqa: E402
-from direct_reference import solve_direct  # noqa: E402
+from direct_reference import solve_direct  # noqa: E402, I100
 
 PATHS = {
     'path1': ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0),

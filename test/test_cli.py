@@ -9,11 +9,10 @@ import os
 import subprocess
 import sys
 
+from cable_balance_planner.core.config import config_from_params, load_config
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
-
-from cable_balance_planner.core.config import config_from_params, load_config
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CONFIG = os.path.join(HERE, '..', 'config', 'robot.yaml')

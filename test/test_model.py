@@ -5,16 +5,14 @@ Also: the exact Jacobians of the canonical system against central finite differe
 Hamiltonian's stationarity in tau (eq. 27), and compiled against interpreted evaluation.
 """
 
-import numpy as np
-from numpy.testing import assert_allclose
-import pytest
-
 from cable_balance_planner.core import codegen
 from cable_balance_planner.core.model import RobotModel
 from cable_balance_planner.core.pmp import _canonical_functions, CanonicalSystem
 from cable_balance_planner.core.robot import paper_robot, RobotParameters
-
+import numpy as np
+from numpy.testing import assert_allclose
 import numpy_model as ref
+import pytest
 
 FOUR_CABLES = RobotParameters(anchors=((-1.0, -1.0, 1.6), (1.1, -0.9, 1.5),
                                        (1.0, 1.0, 1.7), (-0.9, 1.1, 1.5)), mass=2.5)
@@ -151,7 +149,7 @@ def test_control_law_minimises_the_hamiltonian(name):
 
 @pytest.mark.parametrize('name', ROBOTS)
 def test_costate_equations_are_minus_the_hamiltonian_gradient(name):
-    """psi' = -dH/dx and mu' = -dH/dmc (eqs. 25-26), by finite differences of H itself."""
+    """Check psi' = -dH/dx and mu' = -dH/dmc (eqs. 25-26), by finite differences of H itself."""
     robot = ROBOTS[name]
     rng = np.random.default_rng(7)
     system = CanonicalSystem(robot)

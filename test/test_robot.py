@@ -2,23 +2,22 @@
 
 import math
 
+from cable_balance_planner.core.robot import paper_robot, RobotParameters
 import numpy as np
 import pytest
 
-from cable_balance_planner.core.robot import paper_robot, RobotParameters
-
 BAD_ROBOTS = [
-    (dict(anchors=((0, 0, 1), (1, 0, 1))), r'anchors must have shape \(n, 3\) with n >= 3, '
-                                           r'got \(2, 3\)'),
-    (dict(anchors=((0, 0, 1), (1, 0, 1), (0, 1, math.nan))), r'anchors must be finite'),
-    (dict(anchors='triangle'), r'anchors must be a list of \[x, y, z\] points'),
-    (dict(mass=0.0), r'mass must be finite and > 0, got 0.0'),
-    (dict(pulley_radius=-0.03), r'pulley_radius must be finite and > 0, got -0.03'),
-    (dict(pulley_inertia=-1e-3), r'pulley_inertia must be finite and >= 0, got -0.001'),
-    (dict(damping=math.inf), r'damping must be finite and >= 0, got inf'),
-    (dict(gravity=math.nan), r'gravity must be finite and > 0, got nan'),
-    (dict(counterweight_max=math.nan), r'counterweight_max must be >= 0'),
-    (dict(min_tension=math.inf), r'min_tension must be finite, got inf'),
+    ({'anchors': ((0, 0, 1), (1, 0, 1))},
+     r'anchors must have shape \(n, 3\) with n >= 3, got \(2, 3\)'),
+    ({'anchors': ((0, 0, 1), (1, 0, 1), (0, 1, math.nan))}, r'anchors must be finite'),
+    ({'anchors': 'triangle'}, r'anchors must be a list of \[x, y, z\] points'),
+    ({'mass': 0.0}, r'mass must be finite and > 0, got 0.0'),
+    ({'pulley_radius': -0.03}, r'pulley_radius must be finite and > 0, got -0.03'),
+    ({'pulley_inertia': -1e-3}, r'pulley_inertia must be finite and >= 0, got -0.001'),
+    ({'damping': math.inf}, r'damping must be finite and >= 0, got inf'),
+    ({'gravity': math.nan}, r'gravity must be finite and > 0, got nan'),
+    ({'counterweight_max': math.nan}, r'counterweight_max must be >= 0'),
+    ({'min_tension': math.inf}, r'min_tension must be finite, got inf'),
 ]
 
 

@@ -6,14 +6,12 @@ NumPy model of `numpy_model.py`, finite differences of the objective, and the co
 the Hamiltonian along an optimal motion of this autonomous problem.
 """
 
-import numpy as np
-from numpy.testing import assert_allclose
-import pytest
-
 from cable_balance_planner import plan, RobotParameters
 from cable_balance_planner.core.robot import paper_robot
-
+import numpy as np
+from numpy.testing import assert_allclose
 import numpy_model as ref
+import pytest
 
 # (start, goal, tf, unbalanced J, balanced J, counterweights), paper Tables 2-7.
 PAPER_PATHS = {
@@ -218,32 +216,34 @@ def test_start_equal_to_goal_beats_holding_still():
 
 
 BAD_REQUESTS = [
-    (dict(start=(0.5, -0.3, 1.6)), r'start \(0.5, -0.3, 1.6\) is outside the workspace: '
-                                   r'z = 1.6 m must be below the lowest anchor height 1.5 m'),
-    (dict(goal=(3.0, 0.0, 0.5)), r"goal \(3, 0, 0.5\) is outside the workspace: \(x, y\) "
-                                 r"must lie inside the anchors' horizontal hull"),
-    (dict(start=(0.5, float('nan'), 1.0)), r'start must be finite, got \(0.5, nan, 1\)'),
-    (dict(goal=(0.1, 0.2)), r'goal must be three numbers \[x, y, z\], got shape \(2,\)'),
-    (dict(goal='here'), r'goal must be three numbers \[x, y, z\]'),
-    (dict(final_time=0.0), r'final_time must be finite and > 0 s, got 0'),
-    (dict(final_time=-1.0), r'final_time must be finite and > 0 s, got -1'),
-    (dict(final_time=float('inf')), r'final_time must be finite and > 0 s, got inf'),
-    (dict(final_time='soon'), r"final_time must be a number of seconds, got 'soon'"),
-    (dict(mode='optimal'), r"mode must be 'balanced' or 'fixed', got 'optimal'"),
-    (dict(counterweights=(1.0, 1.0, 1.0)), r"counterweights are given only in mode 'fixed'"),
-    (dict(mode='fixed', counterweights=(1.0, 1.0)),
+    ({'start': (0.5, -0.3, 1.6)},
+     r'start \(0.5, -0.3, 1.6\) is outside the workspace: '
+     r'z = 1.6 m must be below the lowest anchor height 1.5 m'),
+    ({'goal': (3.0, 0.0, 0.5)},
+     r'goal \(3, 0, 0.5\) is outside the workspace: \(x, y\) '
+     r"must lie inside the anchors' horizontal hull"),
+    ({'start': (0.5, float('nan'), 1.0)}, r'start must be finite, got \(0.5, nan, 1\)'),
+    ({'goal': (0.1, 0.2)}, r'goal must be three numbers \[x, y, z\], got shape \(2,\)'),
+    ({'goal': 'here'}, r'goal must be three numbers \[x, y, z\]'),
+    ({'final_time': 0.0}, r'final_time must be finite and > 0 s, got 0'),
+    ({'final_time': -1.0}, r'final_time must be finite and > 0 s, got -1'),
+    ({'final_time': float('inf')}, r'final_time must be finite and > 0 s, got inf'),
+    ({'final_time': 'soon'}, r"final_time must be a number of seconds, got 'soon'"),
+    ({'mode': 'optimal'}, r"mode must be 'balanced' or 'fixed', got 'optimal'"),
+    ({'counterweights': (1.0, 1.0, 1.0)}, r"counterweights are given only in mode 'fixed'"),
+    ({'mode': 'fixed', 'counterweights': (1.0, 1.0)},
      r'counterweights must be 3 numbers \(kg\), one per cable, got shape \(2,\)'),
-    (dict(mode='fixed', counterweights=(1.0, -1.0, 1.0)),
+    ({'mode': 'fixed', 'counterweights': (1.0, -1.0, 1.0)},
      r'counterweights must be finite and >= 0 kg, got \[1.0, -1.0, 1.0\]'),
-    (dict(tolerance=1e-3), r'unknown solver option\(s\): tolerance'),
-    (dict(tol=-1.0), r'tol must be finite and > 0, got -1.0'),
-    (dict(max_nodes=2.5), r'max_nodes must be an integer >= 10, got 2.5'),
+    ({'tolerance': 1e-3}, r'unknown solver option\(s\): tolerance'),
+    ({'tol': -1.0}, r'tol must be finite and > 0, got -1.0'),
+    ({'max_nodes': 2.5}, r'max_nodes must be an integer >= 10, got 2.5'),
 ]
 
 
 @pytest.mark.parametrize('kwargs, message', BAD_REQUESTS)
 def test_bad_requests_raise_value_error(kwargs, message):
-    args = dict(start=(0.5, -0.3, 1.1), goal=(-0.1, 0.45, 0.3), final_time=1.0)
+    args = {'start': (0.5, -0.3, 1.1), 'goal': (-0.1, 0.45, 0.3), 'final_time': 1.0}
     args.update(kwargs)
     with pytest.raises(ValueError, match=f'^{message}'):
         plan(args.pop('start'), args.pop('goal'), args.pop('final_time'), **args)

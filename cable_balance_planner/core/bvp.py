@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 from scipy.integrate import solve_bvp
+from scipy.interpolate import PPoly
 from scipy.optimize import lsq_linear
 
 from .pmp import N_CORE
@@ -22,6 +23,8 @@ from .pmp import N_CORE
 # Mesh limit of each attempt before the last: a solve that needs more nodes than this has
 # usually lost its way, and a continuation finds the solution faster.
 ATTEMPT_NODES = 600
+# Smallest row scale of the co-states and mu (state_scale).
+SCALE_FLOOR = 1e-6
 # Motion-time continuations tried in turn when the direct attempt fails: fractions of tf.
 CONTINUATION_LADDERS = ((0.5, 0.75, 1.0), (0.7, 0.85, 1.0), (1.3, 1.15, 1.0))
 
@@ -75,7 +78,8 @@ class SolverOptions:
                 raise ValueError(f'{name} must be an integer >= {low}, got {value}')
             object.__setattr__(self, name, int(value))
         if not isinstance(self.exact_jacobians, bool):
-            raise ValueError(f'exact_jacobians must be True or False, got {self.exact_jacobians!r}')
+            raise ValueError('exact_jacobians must be True or False, got '
+                             f'{self.exact_jacobians!r}')
 
 
 @dataclass
@@ -196,6 +200,30 @@ def bc_jacobian(n_y, free):
     return dbc_dya, dbc_dyb, np.zeros((n_y + k, k))
 
 
+def state_scale(y):
+    """
+    Return the scale of each row of y: 1 for X and X_dot, the guess's magnitude otherwise.
+
+    The BVP is solved for y / scale, so that solve_bvp's tolerance on the residual relative
+    to 1 + |f| is relative for the co-states and mu too, whose magnitudes follow the torques
+    (small for a well-balanced motion).
+
+    Parameters
+    ----------
+    y : ndarray, shape (12 + n, m)
+        Guess or previous solution.
+
+    Returns
+    -------
+    ndarray, shape (12 + n,)
+
+    """
+    S = np.ones(y.shape[0])
+    for rows in (slice(6, 9), slice(9, 12), slice(N_CORE, None)):
+        S[rows] = max(np.max(np.abs(y[rows])), SCALE_FLOOR)
+    return S
+
+
 def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_nodes=None):
     """
     Solve the BVP once with mc[free] unknown and mc[~free] held at their values.
@@ -229,6 +257,10 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
     mc = np.array(mc, dtype=float)
     free = np.asarray(free, dtype=bool)
     k = int(free.sum())
+    S = state_scale(y)
+    S_col, S_row = S[:, None], S[:, None, None]
+    # BC rows of mu in units of their scale: mu(tf) = 0 then means dJ/dmc = 0 relative to J
+    bc_rows = np.concatenate([np.ones(12), S[N_CORE:], S[N_CORE:][free]])
 
     def full_mc(p):
         out = mc.copy()
@@ -242,17 +274,19 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
 
     def fun(x, y, p=None):
         check_deadline()
-        return system.fun(y, full_mc(p))
+        return system.fun(S_col * y, full_mc(p)) / S_col
 
     def fun_jac(x, y, p=None):
         check_deadline()
-        df_dy, df_dmc = system.fun_jac(y, full_mc(p))
-        return (df_dy, df_dmc[:, free]) if k else df_dy
+        df_dy, df_dmc = system.fun_jac(S_col * y, full_mc(p))
+        df_dy = df_dy * S[None, :, None] / S_row
+        return (df_dy, df_dmc[:, free] / S_row) if k else df_dy
 
-    dbc = bc_jacobian(system.n_y, free)
+    dbc = [d * S / bc_rows[:, None] for d in bc_jacobian(system.n_y, free)[:2]]
+    dbc.append(np.zeros((system.n_y + k, k)))
 
     def bc(ya, yb, p=None):
-        return boundary_conditions(ya, yb, start, goal, free)
+        return boundary_conditions(S * ya, S * yb, start, goal, free) / bc_rows
 
     def bc_jac(ya, yb, p=None):
         return dbc if k else dbc[:2]
@@ -260,7 +294,7 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
     try:
         with np.errstate(all='ignore'):
             exact = options.exact_jacobians
-            sol = solve_bvp(fun, bc, t, y, p=mc[free] if k else None,
+            sol = solve_bvp(fun, bc, t, y / S_col, p=mc[free] if k else None,
                             fun_jac=fun_jac if exact else None,
                             bc_jac=bc_jac if exact else None, tol=options.tol,
                             bc_tol=options.bc_tol,
@@ -269,6 +303,11 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
         return BVPSolution('time_budget', f'no convergence within the time budget of '
                            f'{options.time_budget:g} s', None, mc, free, 0, 0)
     mc_out = full_mc(sol.p if k else None)
+    sol.y, sol.yp = S_col * sol.y, S_col * sol.yp
+    # the spline of the scaled solution, scaled back (PPoly stores c as (4, m - 1, n) for
+    # axis=1 and takes it as (n, 4, m - 1))
+    sol.sol = PPoly(sol.sol.c.transpose(2, 0, 1) * S[:, None, None], sol.sol.x,
+                    extrapolate=True, axis=1)
     if sol.status == 0 and not (np.all(np.isfinite(sol.y)) and np.all(np.isfinite(mc_out))):
         return BVPSolution('diverged', 'the solution is not finite', sol, mc_out, free,
                            sol.niter, sol.x.size)
