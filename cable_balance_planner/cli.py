@@ -6,11 +6,13 @@ Exit codes: 0 success, 1 solver failure (status not 'success'), 2 bad input.
 
 import argparse
 import json
+import os
 import sys
 
 from .core.config import config_from_params, load_config
 from .core.planner import plan
 from .core.report import format_table, to_json_dict
+from .plots import plan_name, require_matplotlib, write_figures
 
 
 class _Parser(argparse.ArgumentParser):
@@ -43,12 +45,23 @@ def build_parser():
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
     p.add_argument('--no-compare', action='store_true',
                    help='skip the unbalanced reference solve')
+    p.add_argument('--plot', metavar='DIR',
+                   help='also write PNG figures comparing the unbalanced and the balanced '
+                        "plan of the task into DIR (needs the extra 'plot': matplotlib)")
     return p
 
 
 def main(argv=None):
     """Run the offline planner; return the exit code."""
     args = build_parser().parse_args(argv)
+    if args.plot is not None:
+        try:
+            require_matplotlib()
+            os.makedirs(args.plot, exist_ok=True)
+        except (ImportError, OSError) as error:
+            reason = error.strerror if isinstance(error, OSError) else error
+            print(f'cable-balance-plan: error: --plot {args.plot}: {reason}', file=sys.stderr)
+            return 2
     try:
         config = load_config(args.config) if args.config else config_from_params({})
         mode = args.mode or config.params['mode']
@@ -68,7 +81,49 @@ def main(argv=None):
         sys.stdout.write('\n')
     else:
         print(format_table(result))
-    return 0 if result.success else 1
+    if not result.success:
+        return 1
+    return 0 if args.plot is None else write_plots(args.plot, result, config)
+
+
+def write_plots(out_dir, result, config):
+    """
+    Write the figures of the unbalanced and the balanced plan of the task of `result`.
+
+    `result` stands for its own mode if it is one of the two; the other is planned here.
+    Messages go to stderr, so stdout keeps only the JSON object or the table.
+
+    Parameters
+    ----------
+    out_dir : str
+        Directory for the PNGs (exists).
+    result : PlanResult
+        The successful plan of the command line.
+    config : PlannerConfig
+        Its robot and solver options.
+
+    Returns
+    -------
+    int
+        Exit code: 0 written, 1 a plan failed, 2 the files could not be written.
+
+    """
+    plans = {plan_name(result): result}
+    for mode, name in (('fixed', 'unbalanced'), ('balanced', 'balanced')):
+        if name not in plans:
+            plans[name] = plan(result.start, result.goal, result.final_time, mode=mode,
+                               robot=config.robot, compare=False, **config.options.__dict__)
+        if not plans[name].success:
+            print(f'cable-balance-plan: error: no figures: the {name} plan failed '
+                  f'({plans[name].status}): {plans[name].message}', file=sys.stderr)
+            return 1
+    try:
+        paths = write_figures(plans['unbalanced'], plans['balanced'], out_dir)
+    except OSError as error:
+        print(f'cable-balance-plan: error: --plot {out_dir}: {error.strerror}', file=sys.stderr)
+        return 2
+    print(f'cable-balance-plan: wrote {len(paths)} figures to {out_dir}', file=sys.stderr)
+    return 0
 
 
 def main_entry():
