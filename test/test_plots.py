@@ -93,7 +93,8 @@ def test_lines_are_the_plan_data(mpl, plans, make, field):
     legend = axes[0].get_legend()
     assert [t.get_text().split(',')[0] for t in legend.get_texts()][:2] == [
         'unbalanced', 'balanced']
-    assert 'm in 1 s' in fig.get_suptitle()
+    suptitle = fig._suptitle.get_text()  # Figure.get_suptitle: matplotlib >= 3.8
+    assert suptitle.endswith(', (0.5, -0.3, 1.1) \u2192 (-0.1, 0.45, 0.3) m in 1 s')
 
 
 def test_tension_figure_marks_minimum_and_bound(mpl, plans):
