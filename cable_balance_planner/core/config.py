@@ -40,17 +40,18 @@ ROBOT_PARAMETERS = {
     'robot.min_tension': ('min_tension', 0.0, 'smallest admissible cable tension, N'),
 }
 # Solver parameters: name -> (SolverOptions field, default, description).
+_SOLVER_DOCS = {
+    'tol': 'solve_bvp relative residual tolerance',
+    'bc_tol': 'solve_bvp boundary-condition tolerance',
+    'max_nodes': 'largest solve_bvp mesh',
+    'initial_nodes': 'nodes of the initial mesh',
+    'time_budget': 'seconds after which a solve gives up',
+    'kkt_tol': 'tolerance of the counterweight KKT check, (N m)^2 s / kg',
+    'max_active_set_iterations': 'largest number of active-set solves',
+}
 SOLVER_PARAMETERS = {
-    f'solver.{name}': (name, f.default, doc) for name, f, doc in (
-        (name, SolverOptions.__dataclass_fields__[name], doc) for name, doc in (
-            ('tol', 'solve_bvp relative residual tolerance'),
-            ('bc_tol', 'solve_bvp boundary-condition tolerance'),
-            ('max_nodes', 'largest solve_bvp mesh'),
-            ('initial_nodes', 'nodes of the initial mesh'),
-            ('time_budget', 'seconds after which a solve gives up'),
-            ('kkt_tol', 'tolerance of the counterweight KKT check, (N m)^2 s / kg'),
-            ('max_active_set_iterations', 'largest number of active-set solves'),
-        ))
+    f'solver.{name}': (name, SolverOptions.__dataclass_fields__[name].default, doc)
+    for name, doc in _SOLVER_DOCS.items()
 }
 # Task and node parameters: name -> (default, description).
 TASK_PARAMETERS = {
