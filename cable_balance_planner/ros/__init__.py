@@ -1,0 +1,1 @@
+"""The thin ROS 2 layer on top of the ROS-free core: node, messages, recording, replay."""
