@@ -17,6 +17,8 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 NS = '/cable_balance_planner/'
+START = [0.5, -0.3, 1.1]
+GOALS = [[0.2, 0.3, 0.9], [0.6, 0.1, 1.0]]
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -193,3 +195,54 @@ def record_plan(recorder, request_topic, request, result, request_id, time_ns, f
     if flush:
         recorder.flush()
     return written
+
+
+def sample_plans():
+    """Return two chained goal_pose plans and one fixed-mode plan_request plan."""
+    from cable_balance_planner.core.planner import plan
+
+    first = plan(START, GOALS[0], 1.0)
+    second = plan(GOALS[0], GOALS[1], 1.0)
+    third = plan(GOALS[1], START, 1.5, mode='fixed', counterweights=[0.5, 0.5, 0.5])
+    assert first.success and second.success and third.success
+    return first, second, third
+
+
+def write_recording(record_dir, plans, doctor=None):
+    """
+    Record three plans and one bad request as the node would; return (recorder, written).
+
+    Parameters
+    ----------
+    record_dir : str
+        Where the bag directory goes.
+    plans : tuple of PlanResult
+        From `sample_plans`.
+    doctor : callable, optional
+        Called with (topic, message) of every output before it is written, to alter it.
+
+    """
+    from cable_balance_planner.ros.recorder import BagRecorder
+
+    recorder = BagRecorder(str(record_dir))
+    declare_topics(recorder)
+    if doctor is not None:
+        write = recorder.write
+
+        def doctored_write(topic, msg, time_ns):
+            doctor(topic, msg)
+            write(topic, msg, time_ns)
+        recorder.write = doctored_write
+    t = 1_700_000_000_000_000_000
+    written = []
+    written += record_plan(recorder, NS + 'goal_pose', goal_pose(GOALS[0], t), plans[0], 1, t)
+    t += 300_000_000
+    written += record_plan(recorder, NS + 'goal_pose', goal_pose(GOALS[1], t), plans[1], 2, t)
+    t += 300_000_000
+    written += record_plan(recorder, NS + 'plan_request',
+                           plan_request(GOALS[1], START, 1.5, t), plans[2], 3, t)
+    t += 300_000_000
+    written += record_plan(recorder, NS + 'goal_pose', goal_pose([9.0, 9.0, 9.0], t), None,
+                           4, t, error='goal is outside the workspace')
+    recorder.close()
+    return recorder, written

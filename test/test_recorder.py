@@ -15,9 +15,8 @@ import sys
 import textwrap
 import time
 
-from bag_samples import declare_topics, goal_pose, INPUTS, LATCHED, NS, OUTPUTS, plan_request
-from bag_samples import record_plan
-from cable_balance_planner.core.planner import plan
+from bag_samples import declare_topics, GOALS, goal_pose, INPUTS, LATCHED, NS, OUTPUTS
+from bag_samples import record_plan, sample_plans, write_recording
 from cable_balance_planner.ros import recorder as rec
 from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader, NonSeekingReader
@@ -28,37 +27,11 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 import yaml
 
-START = [0.5, -0.3, 1.1]
-GOALS = [[0.2, 0.3, 0.9], [0.6, 0.1, 1.0]]
 
 
 @pytest.fixture(scope='module')
 def plans():
-    """Two chained goal_pose plans and one fixed-mode plan_request plan."""
-    first = plan(START, GOALS[0], 1.0)
-    second = plan(GOALS[0], GOALS[1], 1.0)
-    third = plan(GOALS[1], START, 1.5, mode='fixed', counterweights=[0.5, 0.5, 0.5])
-    assert first.success and second.success and third.success
-    return first, second, third
-
-
-def write_recording(record_dir, plans):
-    """Record three plans and one bad request as the node would; return (recorder, written)."""
-    recorder = rec.BagRecorder(str(record_dir))
-    declare_topics(recorder)
-    t = 1_700_000_000_000_000_000
-    written = []
-    written += record_plan(recorder, NS + 'goal_pose', goal_pose(GOALS[0], t), plans[0], 1, t)
-    t += 300_000_000
-    written += record_plan(recorder, NS + 'goal_pose', goal_pose(GOALS[1], t), plans[1], 2, t)
-    t += 300_000_000
-    written += record_plan(recorder, NS + 'plan_request',
-                           plan_request(GOALS[1], START, 1.5, t), plans[2], 3, t)
-    t += 300_000_000
-    written += record_plan(recorder, NS + 'goal_pose', goal_pose([9.0, 9.0, 9.0], t), None,
-                           4, t, error='goal is outside the workspace')
-    recorder.close()
-    return recorder, written
+    return sample_plans()
 
 
 @pytest.fixture(scope='module')
@@ -375,7 +348,7 @@ def test_two_recorders_get_two_bags(tmp_path):
 
 # --- crash safety --------------------------------------------------------------------------
 
-CRASHING_NODE = textwrap.dedent('''
+CRASHING_NODE = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, sys.argv[2])
     from bag_samples import declare_topics, goal_pose, NS, record_plan
@@ -394,7 +367,7 @@ CRASHING_NODE = textwrap.dedent('''
         counts.append(len(written))
     print(recorder.bag_path, counts[0] + counts[1], flush=True)
     time.sleep(60)    # killed here, the third plan written but not flushed
-''')
+""")
 
 
 def test_sigkill_after_two_plans_loses_neither(tmp_path):

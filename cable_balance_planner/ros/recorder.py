@@ -111,11 +111,11 @@ def _read_text(path):
 
 
 def message_definition(name):
-    """
+    r"""
     Return (encoding, text) of the full definition of type `name`, as rosbag2 records it.
 
     The text is the root ``.msg`` file followed, for each dependency not yet written
-    (sorted, depth first), by ``\\n``, a line of 80 ``=``, ``MSG: pkg/Type`` and its
+    (sorted, depth first), by ``\n``, a line of 80 ``=``, ``MSG: pkg/Type`` and its
     ``.msg`` file; encoding ``ros2msg``. Without ``.msg`` files the ``.idl`` files are used
     the same way (``IDL: pkg/msg/Type``, encoding ``ros2idl``); without either, ('', '').
 

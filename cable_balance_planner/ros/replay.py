@@ -72,6 +72,9 @@ def build_parser():
     p.add_argument('--delay', type=_non_negative, default=0.5, metavar='S',
                    help='wait S seconds after creating the publishers, for discovery '
                         '(default 0.5)')
+    p.add_argument('--wait-for-subscribers', type=_non_negative, default=0.0, metavar='S',
+                   help='before playing, wait up to S seconds until every played topic has '
+                        'a subscriber (DDS discovery can take a few seconds)')
     p.add_argument('--keep-alive', type=_non_negative, default=0.0, metavar='S',
                    help='keep the publishers (and the latched messages) S seconds after '
                         'the last message; inf: until Ctrl-C (default 0)')
@@ -184,6 +187,16 @@ def schedule(messages, start_offset=0.0, rate=1.0):
     return [((m.log_time - base) / 1e9 / rate, m) for m in messages if m.log_time >= base]
 
 
+def _sleep_until(deadline, ok):
+    """Sleep until time.monotonic() reaches `deadline`; return False if `ok()` turns False."""
+    while ok():
+        wait = deadline - time.monotonic()
+        if wait <= 0:
+            return True
+        time.sleep(min(wait, 0.05))
+    return False
+
+
 def play(contents, messages, args, log=print):
     """Publish `messages` over ROS 2 as `args` say; return the exit code."""
     import rclpy
@@ -215,6 +228,10 @@ def play(contents, messages, args, log=print):
             profiles = parse_qos_profiles(channel.metadata.get('offered_qos_profiles', ''))
             qos = qos_from_dict(profiles[0] if profiles else {})
             publishers[cid] = node.create_publisher(msg_type, channel.topic, qos)
+        if args.wait_for_subscribers > 0:
+            deadline = time.monotonic() + args.wait_for_subscribers
+            _sleep_until(deadline, lambda: rclpy.ok() and any(
+                p.get_subscription_count() == 0 for p in publishers.values()))
         time.sleep(args.delay)
         plan = schedule(messages, args.start_offset, args.rate)
         while True:
@@ -223,18 +240,15 @@ def play(contents, messages, args, log=print):
                 publisher = publishers.get(message.channel_id)
                 if publisher is None:
                     continue
-                wait = start + offset - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
+                if not _sleep_until(start + offset, rclpy.ok):
+                    break
                 publisher.publish(bytes(message.data))
-            if not args.loop or not plan:
+            if not args.loop or not plan or not rclpy.ok():
                 break
         log(f'cable-balance-replay: published {len(plan)} messages on '
             f'{len(publishers)} topics')
         if args.keep_alive > 0:
-            deadline = time.monotonic() + args.keep_alive
-            while time.monotonic() < deadline:
-                time.sleep(min(0.1, max(0.0, deadline - time.monotonic())))
+            _sleep_until(time.monotonic() + args.keep_alive, rclpy.ok)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -411,26 +425,29 @@ def _differs(a, b, rtol, atol, resolution=0.0):
     return abs(a - b) > max(atol, rtol * abs(b), resolution)
 
 
-def replan(requests, config, start_position, rtol, atol, out=sys.stdout):
+def replan(requests, config, start_position, rtol, atol, out=None):
     """
     Re-solve `requests` with the current solver; print a table; return the exit code.
 
     Parameters
     ----------
     requests : list of Request
+        From `collect_requests`.
     config : cable_balance_planner.core.config.PlannerConfig
+        Robot and solver options of the re-solve.
     start_position : list of float
         Start of the first goal_pose plan when the bag does not show it.
     rtol : float
         Relative tolerance on the objectives.
     atol : float
         Absolute tolerance on the counterweights, kg.
-    out : file
-        Where the table goes.
+    out : file, optional
+        Where the table goes (default sys.stdout).
 
     """
     from ..core.planner import plan
 
+    out = sys.stdout if out is None else out
     rows, bad = [], 0
     current = list(start_position)
     for k, request in enumerate(requests, 1):
