@@ -15,7 +15,7 @@ import sys
 import textwrap
 import time
 
-from bag_samples import declare_topics, GOALS, goal_pose, INPUTS, LATCHED, NS, OUTPUTS
+from bag_samples import declare_topics, goal_pose, GOALS, INPUTS, LATCHED, NS, OUTPUTS
 from bag_samples import record_plan, sample_plans, write_recording
 from cable_balance_planner.ros import recorder as rec
 from mcap.exceptions import EndOfFile
@@ -26,7 +26,6 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 import yaml
-
 
 
 @pytest.fixture(scope='module')
@@ -269,12 +268,18 @@ def test_unwritable_record_dir_is_a_clear_oserror(tmp_path):
         rec.BagRecorder(str(blocker / 'rec'))
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason='root writes into read-only directories')
 def test_read_only_record_dir_is_a_clear_oserror(tmp_path):
-    tmp_path.chmod(0o500)
+    if os.geteuid() != 0:
+        tmp_path.chmod(0o500)
+        record_dir, reason = tmp_path / 'rec', 'Permission denied'
+    elif os.path.isdir('/sys/kernel'):
+        record_dir, reason = '/sys/kernel/cbp_record', 'Operation not permitted'
+    else:
+        pytest.skip('root writes into read-only directories and there is no /sys')
     try:
-        with pytest.raises(OSError, match='cannot create a bag directory .*Permission denied'):
-            rec.BagRecorder(str(tmp_path))
+        with pytest.raises(OSError) as info:
+            rec.BagRecorder(str(record_dir))
+        assert f'cannot create record_dir {record_dir}: {reason}' in str(info.value)
     finally:
         tmp_path.chmod(0o700)
 

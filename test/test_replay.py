@@ -163,10 +163,10 @@ def test_replan_passes_on_a_fresh_recording(tmp_path, plans, capsys):
     out = capsys.readouterr().out
     lines = out.splitlines()
     assert lines[0].split()[:3] == ['#', 'request', 'mode']
-    assert [line.split()[1] for line in lines[1:5]] == ['goal_pose', 'goal_pose',
-                                                       'plan_request', 'goal_pose']
-    assert [line.split()[2] for line in lines[1:5]] == ['balanced', 'balanced', 'fixed',
-                                                       'balanced']
+    assert [line.split()[1] for line in lines[1:5]] == [
+        'goal_pose', 'goal_pose', 'plan_request', 'goal_pose']
+    assert [line.split()[2] for line in lines[1:5]] == [
+        'balanced', 'balanced', 'fixed', 'balanced']
     assert all(line.rstrip().endswith('ok') for line in lines[1:5])
     assert lines[-1] == '4 requests: 4 ok, 0 differ'
 
