@@ -127,7 +127,7 @@ def test_replay_over_dds_keeps_timing_qos_and_latching(tmp_path):
     node.create_subscription(Float64MultiArray, NS + 'counterweights', weights.append, LATCHED)
     proc = subprocess.Popen(REPLAY + [recorder.bag_path, '--rate', '2', '--delay', '0.3',
                                       '--wait-for-subscribers', '15', '--keep-alive', '20',
-                                      '--topics', NS + 'goal_pose', NS + 'plan_status'],
+                                      '--topics', NS + 'goal_pose', 'plan_status'],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 30

@@ -66,7 +66,9 @@ def build_parser():
     p.add_argument('--rate', type=_positive, default=1.0,
                    help='playback speed factor (default 1)')
     p.add_argument('--loop', action='store_true', help='play again and again')
-    p.add_argument('--topics', nargs='+', metavar='TOPIC', help='play only these topics')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC',
+                   help='play only these topics (full names, or relative to the node: '
+                        'goal_pose)')
     p.add_argument('--start-offset', type=_non_negative, default=0.0, metavar='S',
                    help='skip the first S seconds of the recording')
     p.add_argument('--delay', type=_non_negative, default=0.5, metavar='S',
@@ -202,7 +204,9 @@ def play(contents, messages, args, log=print):
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    wanted = set(args.topics) if args.topics else None
+    wanted = None
+    if args.topics:     # full names, or names relative to the node: 'goal_pose'
+        wanted = {t if t.startswith('/') else f'/{NODE}/{t}' for t in args.topics}
     channels = {cid: c for cid, c in contents.channels.items()
                 if wanted is None or c.topic in wanted}
     if wanted is not None:
