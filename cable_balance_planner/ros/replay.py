@@ -399,8 +399,11 @@ def collect_requests(contents, messages):
                                         _seconds(msg.points[1].time_from_start)))
             else:
                 requests.append(Request(topic, None))
-        elif topic == PLAN_STATUS:
-            statuses.extend(recorded_result(s) for s in msg.status)
+        elif topic == PLAN_STATUS and msg.status:
+            # one status per request; other statuses (e.g. a recording error) have no id
+            parsed = [recorded_result(s) for s in msg.status]
+            with_id = [r for r in parsed if 'request_id' in r.values]
+            statuses.extend(with_id or parsed[:1])
         elif topic == COUNTERWEIGHTS:
             counterweights.append(list(msg.data))
         elif len(msg.points) >= 2 and msg.points[0].transforms:
