@@ -1,0 +1,813 @@
+"""
+Independent direct-method reference solver for the cable-robot balancing problem.
+
+This module is a test oracle.  It states the model of Vezvari & Nikoobin (2017), as clarified
+by ``shared/reference/MODEL_NOTES.md``, on its own in CasADi, and solves the optimal-control
+problem with a *direct* method (discretise, then optimise with IPOPT).  It does not use the
+planner package, so the tests can compare the planner's indirect (Pontryagin + ``solve_bvp``)
+objective with an independently computed one.
+
+Model
+-----
+End-effector point ``X = [x, y, z]``, ``n >= 3`` cables with anchor points ``P_i``; ``u_i =
+(X - P_i) / L_i`` is row ``i`` of ``J`` and ``(J_dot X_dot)_i = (|X_dot|^2 - (u_i . X_dot)^2)
+/ L_i``.  With ``D_i = r mc_i + j'/r`` the equation of motion
+``M_t X_ddot + N_t + G_t = -J^T tau`` reads
+
+* ``M_t = r m I + J^T diag(D) J``,
+* ``N_t = J^T (D * (J_dot X_dot) + (c / r) J X_dot)``,
+* ``G_t = r m g e_z + J^T (r g mc)``,
+
+which is ``M_t = r (M + J^T Mc J) + (j'/r) J^T J`` etc. of the notes, regrouped.  The cost is
+``integral_0^tf |tau|^2 dt`` with rest-to-rest boundary conditions.  The counterweights
+``mc`` are either fixed or free constants with bounds ``mc_lower <= mc <= mc_upper``.
+
+Methods
+-------
+``method='multiple_shooting'`` (default)
+    Decision variables: the state ``(X, X_dot)`` at the ``N + 1`` grid nodes, the torques at
+    the nodes and ``mc``.  The torque is *continuous and piecewise linear* in time (linear
+    interpolation of the node values); all ``n`` torques are optimised (for ``n > 3`` the
+    optimiser finds the minimum-norm torques by itself).  Each interval is integrated with
+    Butcher's 7-stage explicit Runge-Kutta method of order 6, in ``ceil(h / 0.025 s)``
+    substeps (one substep for ``tf <= 1.5 s`` at ``N = 60``, two for ``tf = 3 s``), the
+    torque being evaluated at the stage times.  Continuity constraints link the intervals,
+    the boundary states are fixed through variable bounds, and the cost of the
+    piecewise-linear torque is integrated exactly: ``sum_k h / 3 (a_k^2 + a_k b_k + b_k^2)``.
+``method='collocation'``
+    The system is fully actuated, so ``X(t)`` is a flat output.  ``X(t)`` is a C2 quintic
+    Hermite spline (node values of ``X``, ``X_dot``, ``X_ddot``), the torques are the
+    minimum-norm inverse-dynamics torques of that spline at *every* instant, and the cost is
+    integrated with 6 Gauss-Legendre points per interval (reported with 12).  The dynamics
+    hold exactly, not only at collocation points, and the NLP has no equality constraints.
+    The objective converges like ``h^8``: 20-40 intervals give ~1e-10 relative accuracy for
+    ``tf <= 1 s`` and ~1e-7 for ``tf = 3 s``; the default 60 works too.
+
+Why the objective is an upper bound
+-----------------------------------
+Every admissible control that steers the system from ``start`` to ``goal`` costs at least
+the continuous-time optimum ``J*``.  With multiple shooting the returned torques define such
+a control on all of ``[0, tf]`` (nothing is projected or interpolated afterwards), and
+``objective`` is the exact integral of their square.  The only departure from exact
+feasibility is the integration error of the state: :func:`solve_direct` re-integrates the
+returned torques with 4x more substeps and reports the terminal state defect in ``message``
+(at most 5e-9 in the study below, 1.2e-10 at ``tf <= 1 s``).  Doubling the substeps changes the
+objective by at most 5e-11 (``tf = 1 s``) and 6e-9 (``tf = 3 s``) relative on the paper
+paths, far below the control-parameterisation gap.  The collocation variant is feasible by
+construction; its only error is the quadrature of the smooth integrand.  IPOPT's own
+tolerance sets a floor: with ``tol=1e-8`` the constraint violation may put the objective
+~2e-9 relative below ``J*`` (seen on paper path 2), and for tiny objectives (``J* < 1e-4``)
+``tol=1e-10`` leaves ~1e-12 absolute.
+
+Refinement study (paper robot, ``tol=1e-10``)
+---------------------------------------------
+16 moves: both paper paths, the bounds example below, and 13 random moves of 0.3-1.0 m
+(``numpy.random.default_rng(0)``) between points inside the triangle of the anchors (0.15 m
+margin) with ``0.2 <= z <= 1.3``; ``tf`` in {0.3, 1, 3} s; fixed ``mc = 0`` and balanced
+with ``mc >= 0``: 96 problems.  Reference ``J*``: collocation with 80 intervals (it agrees
+with 40 intervals to < 5e-13 relative for ``tf <= 1 s`` and < 2e-7 for ``tf = 3 s``).
+Largest relative excess ``J / J* - 1`` of multiple shooting with ``N`` intervals:
+
+==============  ===============  =========  =========  =========
+tf, mode        J* range         N = 60     N = 120    N = 240
+==============  ===============  =========  =========  =========
+0.3 s, fixed    0.93 - 11        1.1e-08    7.0e-10    3.8e-11
+0.3 s, bal.     0.86 - 11        1.1e-08    7.0e-10    4.4e-11
+1 s, fixed      0.40 - 1.7       3.0e-08    1.9e-09    1.2e-10
+1 s, bal.       0.016 - 0.17     1.8e-08    1.1e-09    7.0e-11
+3 s, fixed      1.3 - 2.3        4.9e-07    3.0e-08    1.8e-09
+3 s, bal.       4.5e-5 - 7.3e-3  4.1e-06    2.2e-07    1.5e-08
+==============  ===============  =========  =========  =========
+
+The excess shrinks ~16x per halving of ``h`` (it is quadratic in the ``O(h^2)`` torque
+error); at the default ``N = 60`` it is positive in all 96 problems and at most 4.1e-6, within
+the 1e-5 target.  The smallest entries are >= 9e-10 (``N = 60``); at ``N = 240`` three
+problems come out below ``J*``, by at most 3e-11 relative, or 1.6e-8 relative (7e-13 absolute)
+for the problem with ``J* = 4.5e-5``.  Balanced moves with ``tf = 3 s`` have tiny objectives
+(gravity is almost fully compensated) and the largest relative gaps.  Counterweights at
+``N = 60`` agree with the reference to 1.7e-8 kg (``tf <= 1 s``) and 1.3e-7 kg (``tf = 3 s``).
+
+Balanced problems can have several local minima (seen only for ``tf = 3 s``, e.g. J = 0.0624
+with ``mc = (5.07, 4.76, 0.97)`` against J = 0.00186 with ``mc = (3.17, 2.75, 1.27)``).  If
+``initial_counterweights`` is None, a coarse 8-interval collocation problem is solved from
+three starts (bounded least-squares counterweights of the minimum-jerk move, 1 kg and 0 kg,
+clipped to the bounds) and the best one seeds the solve (~0.1 s).  The initial path is that
+coarse spline (balanced) or the minimum-jerk move (fixed), with inverse-dynamics torques.
+
+Paper paths (``tf = 1 s``), default settings
+--------------------------------------------
+=========  ============  ==============  =================  ============================
+path       mode          J (this code)   J (paper)          mc (this code / paper)
+=========  ============  ==============  =================  ============================
+1          unbalanced    0.61582576      0.6186 (-0.45 %)
+1          balanced      0.15907777      0.1600 (-0.58 %)   0.94198 0.09076 2.09610 /
+                                                            0.9420  0.0908  2.0961
+2          unbalanced    1.54475002      1.5445 (+0.02 %)
+2          balanced      0.16864767      0.1691 (-0.27 %)   1.76323 2.82141 2.48505 /
+                                                            1.7632  2.8214  2.4851
+=========  ============  ==============  =================  ============================
+
+Converged values (collocation, 80 intervals): 0.6158257598, 0.1590777644, 1.5447500011,
+0.1686476671.  Bounds: start (0.3, 0, 0.8), goal (-0.3, 0, 0.8), ``tf = 0.4 s``.  Without
+bounds the optimum is ``mc = (0.04026, -1.25103, 1.87938)``, ``J = 1.1746785``; with
+``mc >= 0`` it is ``mc = (0.03360, 0, 1.86790)``, ``J = 1.2797302`` (``mc_2`` at its bound);
+fixed ``mc = 0`` gives ``J = 1.3995604``.  With ``tf = 0.3 s`` and ``mc >= 0`` two masses sit
+at 0: ``mc = (0, 0, 1.71323)``, ``J = 2.6220275`` (unbounded: 1.5972929).
+
+Timings
+-------
+2-core machine shared with other jobs, median of 3, paper paths 1 / 2, seconds:
+
+=================================  ===========  ===========
+configuration                      fixed        balanced
+=================================  ===========  ===========
+multiple_shooting, N=60, 1e-10     0.21 / 0.23  0.46 / 0.31
+multiple_shooting, N=200, 1e-8     0.76 / 0.68  1.52 / 1.23
+collocation, N=20, 1e-10           0.08 / 0.09  0.39 / 0.33
+collocation, N=60, 1e-10           0.28 / 0.39  0.73 / 0.90
+collocation, N=200, 1e-8           0.82 / 1.14  2.42 / 1.63
+=================================  ===========  ===========
+
+Balanced solves include the ~0.1 s multi-start.  Over the 96-problem study the default
+solve took 0.16-0.62 s (median per group), 1.0 s at most.  The NLP is built once per
+(method, n, N, substeps, tol, max_iter) and cached in the module: ~0.4 s for multiple
+shooting with one substep (``N`` = 60 or 200), ~0.75 s with two, 0.2-0.6 s for collocation,
+plus ~0.2 s once for the coarse multi-start problem.  Start, goal, ``tf``, robot parameters
+and bounds are NLP parameters or variable bounds, so they need no rebuild.
+
+"""
+
+from dataclasses import dataclass
+import time
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import lsq_linear
+
+__all__ = ['DirectSolution', 'solve_direct', 'paper_anchors', 'PAPER_ROBOT', 'PAPER_PATHS']
+
+PAPER_ROBOT = {'mass': 3.0, 'radius': 0.03, 'inertia': 0.001, 'damping': 0.01, 'gravity': 9.81}
+"""Robot parameters of the paper's Table 1 (keyword arguments of :func:`solve_direct`)."""
+
+PAPER_PATHS = {
+    1: {'start': (0.5, -0.3, 1.1), 'goal': (-0.1, 0.45, 0.3), 'final_time': 1.0,
+        'unbalanced': 0.6186, 'balanced': 0.1600, 'mc': (0.9420, 0.0908, 2.0961)},
+    2: {'start': (-0.4, -0.2, 0.55), 'goal': (0.35, 0.05, 1.2), 'final_time': 1.0,
+        'unbalanced': 1.5445, 'balanced': 0.1691, 'mc': (1.7632, 2.8214, 2.4851)},
+}
+"""The paper's two paths (Tables 2 and 5) and its rounded results (Tables 3, 4, 6, 7)."""
+
+_N_MODEL_PARAMS = 5  # m, r, j', c, g
+_H_MAX = 0.025  # largest integration substep of the shooting method [s]
+_N_QUAD = 6  # Gauss points per interval of the collocation method
+_SCREEN_INTERVALS = 8  # intervals of the coarse multi-start of balanced solves
+_METHODS = ('multiple_shooting', 'collocation')
+
+# Butcher's 7-stage explicit Runge-Kutta method of order 6.
+_RK6_C = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0 / 3.0, 0.5, 0.5, 1.0)
+_RK6_A = (
+    (),
+    (1.0 / 3.0,),
+    (0.0, 2.0 / 3.0),
+    (1.0 / 12.0, 1.0 / 3.0, -1.0 / 12.0),
+    (-1.0 / 16.0, 9.0 / 8.0, -3.0 / 16.0, -3.0 / 8.0),
+    (0.0, 9.0 / 8.0, -3.0 / 8.0, -3.0 / 4.0, 0.5),
+    (9.0 / 44.0, -9.0 / 11.0, 63.0 / 44.0, 18.0 / 11.0, 0.0, -16.0 / 11.0),
+)
+_RK6_B = (11.0 / 120.0, 0.0, 27.0 / 40.0, 27.0 / 40.0, -4.0 / 15.0, -4.0 / 15.0,
+          11.0 / 120.0)
+
+# Quintic Hermite basis on s in [0, 1] (monomial coefficients, lowest degree first) for the
+# node data (q0, h v0, h^2 a0, q1, h v1, h^2 a1).
+_HERMITE5 = np.array([
+    [1.0, 0.0, 0.0, -10.0, 15.0, -6.0],
+    [0.0, 1.0, 0.0, -6.0, 8.0, -3.0],
+    [0.0, 0.0, 0.5, -1.5, 1.5, -0.5],
+    [0.0, 0.0, 0.0, 10.0, -15.0, 6.0],
+    [0.0, 0.0, 0.0, -4.0, 7.0, -3.0],
+    [0.0, 0.0, 0.0, 0.5, -1.0, 0.5],
+])
+
+_CACHE = {}
+
+
+@dataclass
+class DirectSolution:
+    """
+    Result of :func:`solve_direct`.
+
+    Attributes
+    ----------
+    success : bool
+        IPOPT reported convergence (``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``).
+    objective : float
+        ``integral_0^tf |tau|^2 dt`` of the returned trajectory: exact for the piecewise-linear
+        torques of multiple shooting, 12-point Gauss per interval for collocation.
+    counterweights : numpy.ndarray
+        ``(n,)`` counterweight masses used (the fixed ones, or the optimised ones).
+    t : numpy.ndarray
+        ``(N + 1,)`` uniform time grid.
+    X, X_dot : numpy.ndarray
+        ``(3, N + 1)`` position and velocity at the grid nodes.
+    tau : numpy.ndarray
+        ``(n, N + 1)`` torques at the grid nodes.  Multiple shooting: the torque is the
+        linear interpolation of these node values (continuous, piecewise linear).
+        Collocation: node values of the inverse-dynamics torque of the quintic spline.
+    solve_time_s : float
+        Wall time of the :func:`solve_direct` call (including the NLP construction when the
+        configuration was not cached yet).
+    message : str
+        IPOPT status, iteration count and an accuracy check (terminal defect of a finer
+        re-integration for multiple shooting, coarse and fine quadrature for collocation).
+
+    """
+
+    success: bool
+    objective: float
+    counterweights: np.ndarray
+    t: np.ndarray
+    X: np.ndarray
+    X_dot: np.ndarray
+    tau: np.ndarray
+    solve_time_s: float
+    message: str
+
+
+def _sym_solve(mat, rhs):
+    """
+    Return ``mat^{-1} rhs`` for a symmetric 3x3 matrix stored as its upper triangle.
+
+    Parameters
+    ----------
+    mat : sequence
+        ``(m00, m01, m02, m11, m12, m22)``.
+    rhs : sequence
+        Right-hand side, three entries.
+
+    Returns
+    -------
+    tuple
+        The three entries of the solution (adjugate formula).
+
+    """
+    m00, m01, m02, m11, m12, m22 = mat
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    c11 = m00 * m22 - m02 * m02
+    c12 = m01 * m02 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    r0, r1, r2 = rhs
+    return ((c00 * r0 + c01 * r1 + c02 * r2) / det,
+            (c01 * r0 + c11 * r1 + c12 * r2) / det,
+            (c02 * r0 + c12 * r1 + c22 * r2) / det)
+
+
+def _model_functions(n):
+    """
+    Build the forward and inverse dynamics for ``n`` cables as CasADi functions.
+
+    Parameters
+    ----------
+    n : int
+        Number of cables.
+
+    Returns
+    -------
+    fwd : casadi.Function
+        ``(q, v, tau, mc, P, prm) -> X_ddot`` with ``P`` the flattened ``(n, 3)`` anchors and
+        ``prm = (m, r, j', c, g)``.
+    inv : casadi.Function
+        ``(q, v, a, mc, P, prm) -> tau``, the minimum-norm torques
+        ``-J (J^T J)^{-1} (M_t a + N_t + G_t)`` (the unique ones for ``n = 3``).
+
+    """
+    q = ca.SX.sym('q', 3)
+    v = ca.SX.sym('v', 3)
+    a = ca.SX.sym('a', 3)
+    tau = ca.SX.sym('tau', n)
+    mc = ca.SX.sym('mc', n)
+    anchors = ca.SX.sym('P', 3 * n)
+    prm = ca.SX.sym('prm', _N_MODEL_PARAMS)
+    m, r, jp, c, g = (prm[k] for k in range(_N_MODEL_PARAMS))
+    vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    rm = r * m
+    mass_mat = [rm, 0, 0, rm, 0, rm]
+    jtj = [0] * 6
+    rhs = [0, 0, -rm * g]
+    force = [rm * a[0], rm * a[1], rm * (a[2] + g)]
+    units = []
+    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    for i in range(n):
+        d = [q[k] - anchors[3 * i + k] for k in range(3)]
+        length = ca.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        u = [d[k] / length for k in range(3)]
+        units.append(u)
+        l_dot = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+        jdot_v = (vv - l_dot * l_dot) / length
+        dd = r * mc[i] + jp / r
+        for k, (k1, k2) in enumerate(pairs):
+            uu = u[k1] * u[k2]
+            mass_mat[k] = mass_mat[k] + dd * uu
+            jtj[k] = jtj[k] + uu
+        common = dd * jdot_v + (c / r) * l_dot + r * g * mc[i]
+        s_fwd = tau[i] + common
+        s_inv = dd * (u[0] * a[0] + u[1] * a[1] + u[2] * a[2]) + common
+        for k in range(3):
+            rhs[k] = rhs[k] - s_fwd * u[k]
+            force[k] = force[k] + s_inv * u[k]
+    acc = ca.vertcat(*_sym_solve(mass_mat, rhs))
+    y = _sym_solve(jtj, force)
+    tau_id = ca.vertcat(*[-(u[0] * y[0] + u[1] * y[1] + u[2] * y[2]) for u in units])
+    opts = {'cse': True}
+    fwd = ca.Function('fwd', [q, v, tau, mc, anchors, prm], [acc], opts)
+    inv = ca.Function('inv', [q, v, a, mc, anchors, prm], [tau_id], opts)
+    return fwd, inv
+
+
+def _interval_integrator(n, fwd, substeps):
+    """
+    Build the flow map of one control interval with linearly interpolated torques.
+
+    Parameters
+    ----------
+    n : int
+        Number of cables.
+    fwd : casadi.Function
+        Forward dynamics from :func:`_model_functions`.
+    substeps : int
+        Number of RK6 steps per interval.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x0, tau0, tau1, mc, P, prm, h) -> x1`` for the state ``x = (X, X_dot)``.
+
+    """
+    x0 = ca.SX.sym('x0', 6)
+    u0 = ca.SX.sym('u0', n)
+    u1 = ca.SX.sym('u1', n)
+    mc = ca.SX.sym('mc', n)
+    anchors = ca.SX.sym('P', 3 * n)
+    prm = ca.SX.sym('prm', _N_MODEL_PARAMS)
+    h = ca.SX.sym('h')
+
+    def rhs(x, s):
+        return ca.vertcat(x[3:], fwd(x[:3], x[3:], u0 + s * (u1 - u0), mc, anchors, prm))
+
+    x = x0
+    dt = h / substeps
+    ds = 1.0 / substeps
+    for j in range(substeps):
+        ks = []
+        for ci, ai in zip(_RK6_C, _RK6_A):
+            xi = x
+            for kk, aij in zip(ks, ai):
+                if aij != 0.0:
+                    xi = xi + (dt * aij) * kk
+            ks.append(rhs(xi, (j + ci) * ds))
+        x = x + dt * sum(bi * kk for bi, kk in zip(_RK6_B, ks) if bi != 0.0)
+    return ca.Function('phi', [x0, u0, u1, mc, anchors, prm, h], [x], {'cse': True})
+
+
+def _hermite_basis(s, order):
+    """
+    Evaluate the ``order``-th s-derivative of the quintic Hermite basis.
+
+    Parameters
+    ----------
+    s : array_like
+        Points in ``[0, 1]``.
+    order : int
+        Derivative order (0, 1 or 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(len(s), 6)`` basis values.
+
+    """
+    coef = _HERMITE5
+    for _ in range(order):
+        coef = coef[:, 1:] * np.arange(1, coef.shape[1])
+    powers = np.vander(np.atleast_1d(s), coef.shape[1], increasing=True)
+    return powers @ coef.T
+
+
+def _interval_cost(n, inv, n_quad):
+    """
+    Build the Gauss-Legendre cost of one quintic-Hermite interval.
+
+    Parameters
+    ----------
+    n : int
+        Number of cables.
+    inv : casadi.Function
+        Inverse dynamics from :func:`_model_functions`.
+    n_quad : int
+        Number of Gauss points.
+
+    Returns
+    -------
+    casadi.Function
+        ``(z0, z1, mc, P, prm, h) -> cost`` with the scaled node data
+        ``z = (X, h X_dot, h^2 X_ddot)``.
+
+    """
+    xg, wg = np.polynomial.legendre.leggauss(n_quad)
+    s = 0.5 * (xg + 1.0)
+    b0, b1, b2 = (_hermite_basis(s, k) for k in range(3))
+    z0 = ca.SX.sym('z0', 9)
+    z1 = ca.SX.sym('z1', 9)
+    mc = ca.SX.sym('mc', n)
+    anchors = ca.SX.sym('P', 3 * n)
+    prm = ca.SX.sym('prm', _N_MODEL_PARAMS)
+    h = ca.SX.sym('h')
+    data = ca.horzcat(z0[0:3], z0[3:6], z0[6:9], z1[0:3], z1[3:6], z1[6:9])
+    cost = 0
+    for j in range(n_quad):
+        tau = inv(ca.mtimes(data, b0[j]), ca.mtimes(data, b1[j]) / h,
+                  ca.mtimes(data, b2[j]) / (h * h), mc, anchors, prm)
+        cost = cost + 0.5 * wg[j] * ca.dot(tau, tau)
+    return ca.Function('cost', [z0, z1, mc, anchors, prm, h], [h * cost], {'cse': True})
+
+
+def _ipopt_options(tol, max_iter):
+    """Return the IPOPT options shared by both methods."""
+    return {'ipopt.tol': float(tol), 'ipopt.max_iter': int(max_iter),
+            'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes',
+            'ipopt.mu_strategy': 'adaptive', 'ipopt.bound_relax_factor': 0.0}
+
+
+def _parameter_symbols(n, n_int):
+    """Return the NLP parameter vector and its parts (anchors, model parameters, h)."""
+    p = ca.MX.sym('p', 3 * n + _N_MODEL_PARAMS + 1)
+    return p, p[:3 * n], p[3 * n:3 * n + _N_MODEL_PARAMS], p[-1] / n_int
+
+
+def _build_shooting(n, n_int, substeps, tol, max_iter):
+    """Build the multiple-shooting NLP (variables: mc, node states, node torques)."""
+    fwd, inv = _model_functions(n)
+    phi = _interval_integrator(n, fwd, substeps)
+    mc = ca.MX.sym('mc', n)
+    xs = ca.MX.sym('X', 6, n_int + 1)
+    us = ca.MX.sym('U', n, n_int + 1)
+    p, anchors, prm, h = _parameter_symbols(n, n_int)
+    x_end = phi.map(n_int)(xs[:, :-1], us[:, :-1], us[:, 1:], mc, anchors, prm, h)
+    ua, ub = us[:, :-1], us[:, 1:]
+    nlp = {'x': ca.vertcat(mc, ca.vec(xs), ca.vec(us)), 'p': p,
+           'f': h / 3.0 * ca.sum1(ca.sum2(ua * ua + ua * ub + ub * ub)),
+           'g': ca.vec(x_end - xs[:, 1:])}
+    solver = ca.nlpsol('direct_shooting', 'ipopt', nlp, _ipopt_options(tol, max_iter))
+    check = _interval_integrator(n, fwd, 4 * substeps)
+    return {'solver': solver, 'inv': inv, 'check': check}
+
+
+def _build_collocation(n, n_int, tol, max_iter):
+    """Build the inverse-dynamics collocation NLP (variables: mc, scaled node data)."""
+    _, inv = _model_functions(n)
+    cost = _interval_cost(n, inv, _N_QUAD)
+    mc = ca.MX.sym('mc', n)
+    zs = ca.MX.sym('Z', 9, n_int + 1)
+    p, anchors, prm, h = _parameter_symbols(n, n_int)
+    f = ca.sum2(cost.map(n_int)(zs[:, :-1], zs[:, 1:], mc, anchors, prm, h))
+    opts = _ipopt_options(tol, max_iter)
+    # The gradient of this unconstrained NLP carries round-off of up to ~1e-8 (it grows like
+    # 1 / h), which can keep the dual infeasibility above tol: stop when the objective has
+    # stagnated (relative change < 1e-13) for three iterates with an NLP error below 1e-6.
+    opts['ipopt.acceptable_tol'] = max(float(tol), 1e-6)
+    opts['ipopt.acceptable_obj_change_tol'] = 1e-13
+    opts['ipopt.acceptable_iter'] = 3
+    solver = ca.nlpsol('direct_collocation', 'ipopt',
+                       {'x': ca.vertcat(mc, ca.vec(zs)), 'p': p, 'f': f}, opts)
+    check = _interval_cost(n, inv, 2 * _N_QUAD).map(n_int)
+    return {'solver': solver, 'inv': inv, 'check': check}
+
+
+def _minimum_jerk(start, goal, t, tf):
+    """Return position, velocity and acceleration ``(3, len(t))`` of the minimum-jerk move."""
+    s = t / tf
+    d = (goal - start)[:, None]
+    pos = start[:, None] + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+    vel = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / tf
+    acc = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / tf ** 2
+    return pos, vel, acc
+
+
+def _initial_path(case, t):
+    """
+    Return the initial guess of position, velocity and acceleration at times ``t``.
+
+    The coarse spline of the balanced multi-start when there is one, else the minimum-jerk
+    move.
+    """
+    nodes = case.get('guess')
+    if nodes is None:
+        return _minimum_jerk(case['start'], case['goal'], t, case['tf'])
+    m = nodes.shape[1] - 1
+    h = case['tf'] / m
+    k = np.clip(np.floor(t / h).astype(int), 0, m - 1)
+    s = t / h - k
+    data = np.concatenate([nodes[:, k], nodes[:, k + 1]])  # (18, len(t))
+    out = []
+    for order in range(3):
+        basis = _hermite_basis(s, order)  # (len(t), 6)
+        val = sum(data[3 * j:3 * j + 3] * basis[:, j] for j in range(6))
+        out.append(val / h ** order)
+    return tuple(out)
+
+
+def _inverse_dynamics(inv, pos, vel, acc, mc, anchors, prm):
+    """Evaluate the minimum-norm inverse-dynamics torques ``(n, k)`` at ``k`` points."""
+    return np.array(inv.map(pos.shape[1])(pos, vel, acc, mc, anchors, prm))
+
+
+def _initial_counterweights(inv, start, goal, tf, anchors, prm, lo, hi):
+    """
+    Return bounded least-squares counterweights for the minimum-jerk move.
+
+    The torques are affine in ``mc`` along a given path, so the cost of the minimum-jerk path
+    is a quadratic function of ``mc``; its bounded minimiser is a good initial guess.
+    """
+    n = lo.size
+    n_pts = 101
+    t = np.linspace(0.0, tf, n_pts)
+    pos, vel, acc = _minimum_jerk(start, goal, t, tf)
+    tau0 = _inverse_dynamics(inv, pos, vel, acc, np.zeros(n), anchors, prm)
+    cols = []
+    for i in range(n):
+        tau_i = _inverse_dynamics(inv, pos, vel, acc, np.eye(n)[i], anchors, prm)
+        cols.append((tau_i - tau0).T.ravel())
+    weights = np.full(n_pts, tf / (n_pts - 1))
+    weights[[0, -1]] *= 0.5
+    sqrt_w = np.repeat(np.sqrt(weights), n)
+    amat = np.array(cols).T * sqrt_w[:, None]
+    bvec = -tau0.T.ravel() * sqrt_w
+    mc = np.clip(np.zeros(n), lo, hi)
+    free = lo < hi
+    if np.any(free):
+        bvec = bvec - amat[:, ~free] @ mc[~free]
+        res = lsq_linear(amat[:, free], bvec, bounds=(lo[free], hi[free]))
+        mc[free] = res.x
+    return np.clip(mc, lo, hi)
+
+
+def _screen_counterweights(inv, case):
+    """
+    Pick the initial counterweights of a balanced solve by a cheap multi-start.
+
+    The balanced problem can have several local minima (seen for ``tf = 3 s``).  A coarse
+    collocation problem (``_SCREEN_INTERVALS`` intervals) is solved from the least-squares
+    counterweights of the minimum-jerk move, from 1 kg and from 0 kg (all clipped to the
+    bounds).
+
+    Returns
+    -------
+    mc : numpy.ndarray
+        Counterweights of the lowest coarse objective.
+    nodes : numpy.ndarray
+        Scaled node data of its coarse spline (initial guess of the path).
+
+    """
+    lo, hi = case['lo'], case['hi']
+    starts = [_initial_counterweights(inv, case['start'], case['goal'], case['tf'],
+                                      case['anchors'], case['prm'], lo, hi)]
+    for value in (1.0, 0.0):
+        cand = np.clip(np.full(lo.size, value), lo, hi)
+        if all(np.abs(cand - s).max() > 1e-6 for s in starts):
+            starts.append(cand)
+    key = ('collocation', case['n'], _SCREEN_INTERVALS, 1e-8, 200)
+    if key not in _CACHE:
+        _CACHE[key] = _build_collocation(case['n'], _SCREEN_INTERVALS, 1e-8, 200)
+    coarse = dict(case, n_int=_SCREEN_INTERVALS, guess=None)
+    best = None
+    for mc0 in starts:
+        coarse['mc0'] = mc0
+        out = _run_collocation(_CACHE[key], coarse)
+        if out['success'] and (best is None or out['objective'] < best['objective']):
+            best = out
+    if best is None:
+        return starts[0], None
+    return best['counterweights'], best['nodes']
+
+
+def _boundary_bounds(w0, n, lo, hi, offset_end, start, goal):
+    """Return variable bounds: mc bounds and fixed boundary states (first 6 after mc)."""
+    lbx = np.full(w0.size, -np.inf)
+    ubx = np.full(w0.size, np.inf)
+    lbx[:n] = lo
+    ubx[:n] = hi
+    for i0, pos in ((n, start), (offset_end, goal)):
+        lbx[i0:i0 + 3] = ubx[i0:i0 + 3] = pos
+        lbx[i0 + 3:i0 + 6] = ubx[i0 + 3:i0 + 6] = 0.0
+    return lbx, ubx
+
+
+def _run_shooting(prob, case):
+    """Solve the multiple-shooting NLP and post-process its result."""
+    n, n_int, tf = case['n'], case['n_int'], case['tf']
+    anchors, prm, mc0 = case['anchors'], case['prm'], case['mc0']
+    t = np.linspace(0.0, tf, n_int + 1)
+    h = tf / n_int
+    pos, vel, acc = _initial_path(case, t)
+    u0 = _inverse_dynamics(prob['inv'], pos, vel, acc, mc0, anchors, prm)
+    w0 = np.concatenate([mc0, np.vstack([pos, vel]).T.ravel(), u0.T.ravel()])
+    lbx, ubx = _boundary_bounds(w0, n, case['lo'], case['hi'], n + 6 * n_int, case['start'],
+                                case['goal'])
+    solver = prob['solver']
+    res = solver(x0=w0, p=case['p'], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+    stats = solver.stats()
+    w = np.array(res['x']).ravel()
+    mc = np.clip(w[:n], case['lo'], case['hi'])
+    xs = w[n:n + 6 * (n_int + 1)].reshape(n_int + 1, 6).T
+    us = w[n + 6 * (n_int + 1):].reshape(n_int + 1, n).T
+    ua, ub = us[:, :-1], us[:, 1:]
+    objective = float(h / 3.0 * np.sum(ua * ua + ua * ub + ub * ub))
+    x = xs[:, 0].copy()
+    for k in range(n_int):
+        x = np.array(prob['check'](x, us[:, k], us[:, k + 1], mc, anchors, prm, h)).ravel()
+    defect = np.abs(x - np.concatenate([case['goal'], np.zeros(3)])).max()
+    msg = ('multiple_shooting: %s after %d iterations (%d RK6 substeps per interval); '
+           'terminal state defect of a 4x finer re-integration: %.2e'
+           % (stats['return_status'], stats['iter_count'], case['substeps'], defect))
+    return {'success': bool(stats['success']), 'objective': objective, 'counterweights': mc,
+            't': t, 'X': xs[:3], 'X_dot': xs[3:], 'tau': us, 'message': msg}
+
+
+def _run_collocation(prob, case):
+    """Solve the inverse-dynamics collocation NLP and post-process its result."""
+    n, n_int, tf = case['n'], case['n_int'], case['tf']
+    anchors, prm = case['anchors'], case['prm']
+    t = np.linspace(0.0, tf, n_int + 1)
+    h = tf / n_int
+    pos, vel, acc = _initial_path(case, t)
+    w0 = np.concatenate([case['mc0'], np.vstack([pos, h * vel, h * h * acc]).T.ravel()])
+    lbx, ubx = _boundary_bounds(w0, n, case['lo'], case['hi'], n + 9 * n_int, case['start'],
+                                case['goal'])
+    solver = prob['solver']
+    res = solver(x0=w0, p=case['p'], lbx=lbx, ubx=ubx)
+    stats = solver.stats()
+    w = np.array(res['x']).ravel()
+    mc = np.clip(w[:n], case['lo'], case['hi'])
+    zs = w[n:].reshape(n_int + 1, 9).T
+    objective = float(np.sum(np.array(prob['check'](zs[:, :-1], zs[:, 1:], mc, anchors,
+                                                    prm, h))))
+    xq, xv, xa = zs[0:3], zs[3:6] / h, zs[6:9] / (h * h)
+    us = _inverse_dynamics(prob['inv'], xq, xv, xa, mc, anchors, prm)
+    msg = ('collocation: %s after %d iterations; objective %.12g with %d and %.12g with %d '
+           'Gauss points per interval' % (stats['return_status'], stats['iter_count'],
+                                          objective, 2 * _N_QUAD, float(res['f']), _N_QUAD))
+    success = bool(stats['success'])
+    if stats['return_status'] == 'Search_Direction_Becomes_Too_Small':
+        # A tiny Newton step at the round-off floor of the gradient: converged if the final
+        # dual infeasibility is small.
+        inf_du = stats.get('iterations', {}).get('inf_du', [np.inf])
+        success = bool(inf_du) and inf_du[-1] < 1e-6
+    return {'success': success, 'objective': objective, 'counterweights': mc,
+            't': t, 'X': xq, 'X_dot': xv, 'tau': us, 'message': msg, 'nodes': zs}
+
+
+def _as_vector(value, n, name):
+    """Broadcast a scalar or ``(n,)`` array to a float ``(n,)`` array."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim > 1 or arr.size not in (1, n):
+        raise ValueError('%s must be a scalar or have %d entries' % (name, n))
+    return np.broadcast_to(arr.reshape(-1), (n,)).copy()
+
+
+def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, mc_upper,
+           n_intervals, tol, method, initial_counterweights, max_iter, substeps=None):
+    """Implement :func:`solve_direct`; ``substeps`` overrides the RK6 substep rule."""
+    tic = time.perf_counter()
+    anchors = np.asarray(anchors, dtype=float)
+    if anchors.ndim != 2 or anchors.shape[1] != 3 or anchors.shape[0] < 3:
+        raise ValueError('anchors must be an (n, 3) array with n >= 3')
+    if method not in _METHODS:
+        raise ValueError('method must be one of %s, not %r' % (_METHODS, method))
+    n = anchors.shape[0]
+    tf = float(final_time)
+    n_int = int(n_intervals)
+    if not tf > 0.0 or n_int < 1:
+        raise ValueError('final_time must be > 0 and n_intervals >= 1')
+    case = {'n': n, 'n_int': n_int, 'tf': tf, 'anchors': anchors.ravel(),
+            'prm': np.asarray(params, dtype=float),
+            'start': np.asarray(start, dtype=float).reshape(3),
+            'goal': np.asarray(goal, dtype=float).reshape(3)}
+    case['p'] = np.concatenate([case['anchors'], case['prm'], [tf]])
+    if counterweights is None:
+        lo = _as_vector(mc_lower, n, 'mc_lower')
+        hi = _as_vector(mc_upper, n, 'mc_upper')
+        if np.any(lo > hi):
+            raise ValueError('mc_lower must not exceed mc_upper')
+    else:
+        lo = hi = _as_vector(counterweights, n, 'counterweights')
+    case['lo'], case['hi'] = lo, hi
+    if method == 'multiple_shooting':
+        if substeps is None:
+            substeps = max(1, int(np.ceil(tf / n_int / _H_MAX - 1e-9)))
+        case['substeps'] = int(substeps)
+        key = (method, n, n_int, case['substeps'], float(tol), int(max_iter))
+        if key not in _CACHE:
+            _CACHE[key] = _build_shooting(n, n_int, case['substeps'], tol, max_iter)
+        run = _run_shooting
+    else:
+        key = (method, n, n_int, float(tol), int(max_iter))
+        if key not in _CACHE:
+            _CACHE[key] = _build_collocation(n, n_int, tol, max_iter)
+        run = _run_collocation
+    prob = _CACHE[key]
+    if counterweights is not None:
+        case['mc0'] = lo.copy()
+    elif initial_counterweights is not None:
+        case['mc0'] = np.clip(_as_vector(initial_counterweights, n, 'initial_counterweights'),
+                              lo, hi)
+    else:
+        case['mc0'], case['guess'] = _screen_counterweights(prob['inv'], case)
+    out = run(prob, case)
+    return DirectSolution(success=out['success'], objective=out['objective'],
+                          counterweights=out['counterweights'], t=out['t'],
+                          X=np.array(out['X']), X_dot=np.array(out['X_dot']),
+                          tau=np.array(out['tau']), solve_time_s=time.perf_counter() - tic,
+                          message=out['message'])
+
+
+def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, final_time, *,
+                 counterweights=None, mc_lower=0.0, mc_upper=np.inf, n_intervals=60,
+                 tol=1e-10, method='multiple_shooting', initial_counterweights=None,
+                 max_iter=3000):
+    """
+    Solve the minimum-effort point-to-point problem by a direct method.
+
+    Parameters
+    ----------
+    anchors : array_like
+        ``(n, 3)`` anchor (pulley) points ``P_i``, ``n >= 3``.
+    mass, radius, inertia, damping, gravity : float
+        End-effector mass ``m`` [kg], pulley radius ``r`` [m], pulley inertia ``j'``
+        [kg m^2], viscous damping ``c`` [N m s] and gravity ``g`` [m/s^2].
+    start, goal : array_like
+        End-effector positions at ``t = 0`` and ``t = final_time`` (rest to rest).
+    final_time : float
+        Duration ``tf`` [s].
+    counterweights : array_like or None, optional
+        ``(n,)`` fixed counterweight masses (zeros: unbalanced robot), or None to optimise them
+        (balanced mode).
+    mc_lower, mc_upper : float or array_like, optional
+        Bounds of the optimised counterweights (scalars or ``(n,)``), balanced mode only.
+    n_intervals : int, optional
+        Number ``N`` of uniform intervals.
+    tol : float, optional
+        IPOPT tolerance.
+    method : {'multiple_shooting', 'collocation'}, optional
+        Transcription, see the module docstring.
+    initial_counterweights : array_like or None, optional
+        Initial guess of the optimised counterweights (clipped to the bounds); default: the
+        bounded least-squares counterweights of the minimum-jerk move.
+    max_iter : int, optional
+        IPOPT iteration limit.
+
+    Returns
+    -------
+    DirectSolution
+        The discrete solution; ``objective`` is an upper bound of the continuous optimum up to
+        the integration error reported in ``message``.
+
+    """
+    params = (mass, radius, inertia, damping, gravity)
+    return _solve(anchors, params, start, goal, final_time, counterweights, mc_lower,
+                  mc_upper, n_intervals, tol, method, initial_counterweights, max_iter)
+
+
+def paper_anchors(a=2.0, h=1.5):
+    """
+    Return the paper's anchor points (eq. 1).
+
+    Parameters
+    ----------
+    a : float, optional
+        Side of the equilateral triangle of anchors [m].
+    h : float, optional
+        Height of the anchors [m].
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3, 3)`` array with rows ``P1, P2, P3``.
+
+    """
+    b = np.sqrt(a ** 2 - (a / 2.0) ** 2)
+    return np.array([[-a / 2.0, -b / 3.0, h], [a / 2.0, -b / 3.0, h], [0.0, 2.0 * b / 3.0, h]])
+
+
+if __name__ == '__main__':
+    for number, path in PAPER_PATHS.items():
+        for mode, fixed in (('unbalanced', np.zeros(3)), ('balanced', None)):
+            sol = solve_direct(paper_anchors(), start=path['start'], goal=path['goal'],
+                               final_time=path['final_time'], counterweights=fixed,
+                               **PAPER_ROBOT)
+            print('path %d %-10s J = %.8f (paper %.4f)  mc = %s  %.2f s  %s'
+                  % (number, mode, sol.objective, path[mode],
+                     np.array2string(sol.counterweights, precision=5), sol.solve_time_s,
+                     'ok' if sol.success else 'FAILED'))
+        print('path %d paper mc = %s' % (number, path['mc']))
