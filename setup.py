@@ -11,6 +11,7 @@ package_name = 'cable_balance_planner'
 # console script name -> (ros2 run executable name, entry point)
 EXECUTABLES = {
     'cable-balance-plan': ('plan', 'cable_balance_planner.cli:main_entry'),
+    'cable-balance-planner': ('planner_node', 'cable_balance_planner.ros.node:main_entry'),
 }
 
 # `pip install` ignores setup.cfg's install_scripts, so `ros2 run` (which looks in

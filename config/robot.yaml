@@ -31,3 +31,11 @@ cable_balance_planner:
     sample_rate: 100.0        # Hz: sampling of the published trajectories
     record: true
     record_dir: recordings
+    # Node only (the offline planner ignores these):
+    reject_slack_plans: true  # a plan with a tension below robot.min_tension: ERROR, not published
+    # ~/pulley_trajectory point fields; drop effort for a position/velocity-commanded
+    # ros2_control joint_trajectory_controller (it rejects a message with effort filled)
+    pulley_trajectory_fields: [positions, velocities, accelerations, effort]
+    stamp_policy: plan_time   # plan_time: stamp = publication time; zero: stamp 0 = start on receipt
+    compare: true             # also plan unbalanced for objective_unbalanced / reduction_percent
+    queue_size: 10            # requests waiting while a plan is solved; more get an ERROR status

@@ -1,4 +1,5 @@
-"""Test-session environment: DDS stays on loopback, on a domain of this session's own.
+"""
+Test-session environment: DDS stays on loopback, on a domain of this session's own.
 
 Every test that starts a ROS 2 process (in this interpreter or as a subprocess, which
 inherits os.environ) runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random

@@ -62,6 +62,17 @@ TASK_PARAMETERS = {
     'sample_rate': (100.0, 'sampling rate of published trajectories, Hz'),
     'record': (True, 'record requests and results to MCAP'),
     'record_dir': ('recordings', 'directory of the recordings'),
+    # Node only (the offline planner ignores them).
+    'reject_slack_plans': (True, 'a plan whose cable tension falls below robot.min_tension is '
+                                 'not published (ERROR status); false: published with WARN'),
+    'pulley_trajectory_fields': (['positions', 'velocities', 'accelerations', 'effort'],
+                                 'fields filled in ~/pulley_trajectory points, a non-empty '
+                                 'subset of positions, velocities, accelerations, effort'),
+    'stamp_policy': ('plan_time', "header stamp of all outputs of a plan: 'plan_time' (when "
+                                  "it is published) or 'zero' (start on receipt)"),
+    'compare': (True, 'also plan the task unbalanced for objective_unbalanced and '
+                      'reduction_percent (published in plan_status, after the trajectories)'),
+    'queue_size': (10, 'requests that may wait while a plan is solved; more get an ERROR'),
 }
 ALL_PARAMETERS = {**{k: v[1:] for k, v in ROBOT_PARAMETERS.items()},
                   **{k: v[1:] for k, v in SOLVER_PARAMETERS.items()}, **TASK_PARAMETERS}

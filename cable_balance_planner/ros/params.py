@@ -1,0 +1,221 @@
+"""
+ROS parameters of the node: declared from `config.ALL_PARAMETERS`, validated as a whole.
+
+The names, defaults and descriptions are those of ``config/robot.yaml`` (the one
+description, shared with the offline planner). A change is checked together with the
+current values of all other parameters by `node_config` (robot and solver by
+`config_from_params`, task and node parameters by `check_task`); an invalid one is
+rejected with the reason and the node keeps its previous values.
+
+A parameters file cannot express an empty double list: ``counterweights: []`` arrives as
+an unset parameter (value None), which means the same as an empty list.
+"""
+
+import array
+import math
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
+
+from .messages import check_fields
+from ..core.config import ALL_PARAMETERS, config_from_params
+from ..core.planner import MODES
+
+STAMP_POLICIES = ('plan_time', 'zero')
+# Ranges enforced by rclpy before `node_config` sees a value (inclusive bounds).
+FLOAT_RANGES = {
+    'final_time': (0.0, 3600.0),
+    'sample_rate': (0.0, 10000.0),
+    'solver.time_budget': (0.0, 600.0),
+}
+INTEGER_RANGES = {
+    'solver.max_nodes': (10, 1_000_000),
+    'solver.initial_nodes': (3, 100_000),
+    'solver.max_active_set_iterations': (1, 100),
+    'queue_size': (1, 10_000),
+}
+# The recording is one bag per node run: chosen at start-up.
+READ_ONLY = ('record', 'record_dir')
+CONSTRAINTS = {
+    'mode': 'one of: ' + ', '.join(MODES),
+    'stamp_policy': 'one of: ' + ', '.join(STAMP_POLICIES),
+    'counterweights': 'empty, or one value >= 0 per cable',
+    'start_position': 'x, y, z inside the workspace',
+    'robot.anchors': 'empty, or 3 n values (n >= 3)',
+    'final_time': '> 0',
+    'sample_rate': '> 0',
+}
+
+
+def parameter_type(default):
+    """Return the rclpy parameter type of a default value ([] is a double array)."""
+    if isinstance(default, bool):
+        return Parameter.Type.BOOL
+    if isinstance(default, int):
+        return Parameter.Type.INTEGER
+    if isinstance(default, float):
+        return Parameter.Type.DOUBLE
+    if isinstance(default, str):
+        return Parameter.Type.STRING
+    if default and all(isinstance(v, str) for v in default):
+        return Parameter.Type.STRING_ARRAY
+    return Parameter.Type.DOUBLE_ARRAY
+
+
+def descriptor(name):
+    """Return the ParameterDescriptor of parameter `name`."""
+    default, description = ALL_PARAMETERS[name]
+    out = ParameterDescriptor(name=name, type=parameter_type(default).value,
+                              description=description,
+                              additional_constraints=CONSTRAINTS.get(name, ''),
+                              read_only=name in READ_ONLY)
+    if name in FLOAT_RANGES:
+        low, high = FLOAT_RANGES[name]
+        out.floating_point_range = [FloatingPointRange(from_value=low, to_value=high,
+                                                       step=0.0)]
+    if name in INTEGER_RANGES:
+        low, high = INTEGER_RANGES[name]
+        out.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    return out
+
+
+def plain(value):
+    """Return a parameter value as plain Python: arrays as lists, unset (None) as []."""
+    if value is None:
+        return []
+    if isinstance(value, (array.array, tuple, list)):
+        return list(value)
+    return value
+
+
+def declare_parameters(node):
+    """
+    Declare every parameter of `ALL_PARAMETERS` on `node` and return the PlannerConfig.
+
+    Raises
+    ------
+    ValueError
+        If the values given at start-up (parameters file, ``-p``) are invalid.
+    rclpy.exceptions.InvalidParameterTypeException
+        If one has the wrong type (for example ``2`` for a double: write ``2.0``).
+    rclpy.exceptions.InvalidParameterValueException
+        If one is outside its range.
+
+    """
+    for name, (default, _) in ALL_PARAMETERS.items():
+        kind = parameter_type(default)
+        node.declare_parameter(name, default if default != [] else kind, descriptor(name))
+    return node_config(current_values(node))
+
+
+def current_values(node):
+    """Return name -> plain value of every parameter of `ALL_PARAMETERS` on `node`."""
+    unset = Parameter('unset', Parameter.Type.NOT_SET)
+    return {name: plain(node.get_parameter_or(name, unset).value) for name in ALL_PARAMETERS}
+
+
+def node_config(values):
+    """
+    Validate flat parameter values and return their PlannerConfig.
+
+    Raises
+    ------
+    ValueError
+        Naming the first invalid parameter and what is wrong with it.
+
+    """
+    config = config_from_params(values)
+    check_task(config)
+    return config
+
+
+def check_task(config):
+    """
+    Check the task and node parameters of a PlannerConfig against its robot.
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter and what is wrong with it.
+
+    """
+    p, robot = config.params, config.robot
+    if p['mode'] not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {p['mode']!r}")
+    mc = plain(p['counterweights'])
+    if mc:
+        n = robot.n_cables
+        if len(mc) != n or not all(_finite(m) and m >= 0.0 for m in mc):
+            raise ValueError(f'counterweights must be empty or {n} values >= 0 kg (one per '
+                             f'cable), got {mc}')
+    for name in ('final_time', 'sample_rate'):
+        if not _finite(p[name]) or p[name] <= 0.0:
+            raise ValueError(f'{name} must be finite and > 0, got {p[name]!r}')
+    try:
+        robot.check_position(plain(p['start_position']), 'start_position')
+    except ValueError as error:
+        raise ValueError(str(error)) from None
+    if not isinstance(p['frame_id'], str) or not p['frame_id']:
+        raise ValueError('frame_id must be a non-empty frame name')
+    if not isinstance(p['record_dir'], str) or not p['record_dir']:
+        raise ValueError('record_dir must be a non-empty directory name')
+    check_fields(plain(p['pulley_trajectory_fields']))
+    if p['stamp_policy'] not in STAMP_POLICIES:
+        raise ValueError(f"stamp_policy must be one of {', '.join(STAMP_POLICIES)}, got "
+                         f"{p['stamp_policy']!r}")
+    size = p['queue_size']
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise ValueError(f'queue_size must be an integer >= 1, got {size!r}')
+
+
+def _finite(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value)
+
+
+class ParameterGuard:
+    """
+    Keep a node's PlannerConfig in step with its parameters.
+
+    `on_set` (an ``add_on_set_parameters_callback``) accepts a change only if all
+    parameters together stay valid; `post_set` (an ``add_post_set_parameters_callback``)
+    then builds the new PlannerConfig and hands it to `on_change`. Parameters outside
+    `ALL_PARAMETERS` (``use_sim_time``) are left to rclpy.
+    """
+
+    def __init__(self, node, on_change):
+        """
+        Register the callbacks on `node`.
+
+        Parameters
+        ----------
+        node : rclpy.node.Node
+            A node on which `declare_parameters` was called.
+        on_change : callable
+            Called as ``on_change(config, names)`` with the new PlannerConfig and the set
+            of changed parameter names.
+
+        """
+        self._node, self._on_change = node, on_change
+        node.add_on_set_parameters_callback(self.on_set)
+        node.add_post_set_parameters_callback(self.post_set)
+
+    def on_set(self, parameters):
+        """Accept `parameters` if all parameters stay valid together; else give the reason."""
+        ours = [p for p in parameters if p.name in ALL_PARAMETERS]
+        if not ours:
+            return SetParametersResult(successful=True)
+        values = current_values(self._node)
+        values.update({p.name: plain(p.value) for p in ours})
+        try:
+            node_config(values)
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def post_set(self, parameters):
+        """Build the new PlannerConfig after an accepted change and hand it on."""
+        names = {p.name for p in parameters if p.name in ALL_PARAMETERS}
+        if names:
+            self._on_change(node_config(current_values(self._node)), names)
