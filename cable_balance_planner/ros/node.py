@@ -14,7 +14,8 @@ Up to ``queue_size`` requests may wait behind the one being solved; a request ar
 the queue is full is not queued and gets an ERROR status at once. Every request gets
 exactly one ``~/plan_status``; its ``request_id`` counts the requests the node received
 (1, 2, ...; both topics together). At shutdown the waiting requests are dropped with an
-ERROR status (if the graph still allows it) and the plan being solved is finished.
+ERROR status, and the plan being solved is finished, if the node can still publish (see
+`PlannerNode.shutdown`).
 
 Per request, the worker: parses it (a goal_pose starts at the end of the last published
 plan, initially ``start_position``); plans it with the current parameters; rejects it if
@@ -37,6 +38,7 @@ import queue
 import sys
 import threading
 import time
+import traceback
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
@@ -71,8 +73,10 @@ OUTPUTS = {'pulley_trajectory': JointTrajectory, 'cable_trajectory': JointTrajec
            'end_effector_trajectory': MultiDOFJointTrajectory, 'end_effector_path': Path,
            'counterweights': Float64MultiArray, 'markers': MarkerArray,
            'plan_status': DiagnosticArray}
-# Seconds that shutdown waits for the plan in progress.
+# Seconds that shutdown waits for the plan in progress, while it can still be published
+# and after a signal (when it cannot).
 SHUTDOWN_TIMEOUT = 30.0
+SHUTDOWN_ABANDON = 2.0
 
 
 @dataclass
@@ -229,9 +233,15 @@ class PlannerNode(Node):
             try:
                 self._serve(request)
             except Exception as error:  # keep serving; the status says why
-                self.get_logger().error(f'request {request.request_id}: internal error: '
-                                        f'{error!r}')
-                self._publish_status(request, 'ERROR', f'internal error: {error!r}')
+                self._internal_error(request, error)
+
+    def _internal_error(self, request, error):
+        self.get_logger().error(f'request {request.request_id}: internal error:\n'
+                                f'{traceback.format_exc()}')
+        try:
+            self._publish_status(request, 'ERROR', f'internal error: {error!r}')
+        except Exception:  # nothing more to do for this request; the next one is served
+            pass
 
     def _warm_up(self):
         """Solve one small task, so that the first request does not pay for loading."""
@@ -309,6 +319,8 @@ class PlannerNode(Node):
     # Both threads ----------------------------------------------------------------------
 
     def _publish_status(self, request, level, message, values=None, header=None):
+        if not rclpy.ok(context=self.context):
+            return                  # after SIGINT/SIGTERM: nothing can be published
         if header is None:
             header = Header(stamp=self._stamp(self._config.params['stamp_policy']),
                             frame_id=self._config.params['frame_id'])
@@ -321,8 +333,11 @@ class PlannerNode(Node):
                   **(values or {})}
         if self._recording.recorder is not None:
             values['recording'] = 'failed' if errors else self._recording.recorder.bag_path
-        log = self.get_logger().error if level == 'ERROR' else self.get_logger().info
-        log(f'request {request.request_id} ({request.topic}): {message}')
+        # (an rclpy logging call site keeps one severity: two calls)
+        if level == 'ERROR':
+            self.get_logger().error(f'request {request.request_id} ({request.topic}): {message}')
+        else:
+            self.get_logger().info(f'request {request.request_id} ({request.topic}): {message}')
         self._publish('plan_status', messages.plan_status(header, level, message, values))
         self._recording.call('flush')
 
@@ -330,10 +345,9 @@ class PlannerNode(Node):
         with self._publish_lock:
             try:
                 self._pubs[name].publish(msg)
-            except Exception as error:  # the context is gone at shutdown
+            except Exception:  # the context may be shut down meanwhile (SIGINT, SIGTERM)
                 if rclpy.ok(context=self.context):
                     raise
-                self.get_logger().debug(f'not published after shutdown: {error}')
                 return
             self._recording.call('write', self._pubs[name].topic_name, msg, self._now_ns())
 
@@ -344,19 +358,26 @@ class PlannerNode(Node):
         return self.get_clock().now().nanoseconds
 
     def shutdown(self, timeout=SHUTDOWN_TIMEOUT):
-        """Stop the worker (finishing the plan in progress) and close the recording."""
-        dropped = []
+        """
+        Stop the worker and close the recording.
+
+        While the context is still valid (a programmatic shutdown), the waiting requests
+        get an ERROR status and the plan in progress is finished and published. After
+        SIGINT or SIGTERM rclpy has already shut the context down: nothing can be
+        published any more, so the waiting requests are dropped silently and the plan in
+        progress is waited for only briefly.
+        """
+        alive = rclpy.ok(context=self.context)
         while True:
             try:
-                dropped.append(self._queue.get_nowait())
+                request = self._queue.get_nowait()
             except queue.Empty:
                 break
-        for request in dropped:
             if request is not None:
                 self._publish_status(request, 'ERROR', 'not planned: the node shut down')
         self._queue.put(None)
-        self._worker.join(timeout)
-        if self._worker.is_alive():
+        self._worker.join(timeout if alive else min(timeout, SHUTDOWN_ABANDON))
+        if self._worker.is_alive() and alive:
             self.get_logger().warning('the plan in progress did not finish before shutdown')
         self._recording.call('close')
 

@@ -7,8 +7,9 @@ current values of all other parameters by `node_config` (robot and solver by
 `config_from_params`, task and node parameters by `check_task`); an invalid one is
 rejected with the reason and the node keeps its previous values.
 
-A parameters file cannot express an empty double list: ``counterweights: []`` arrives as
-an unset parameter (value None), which means the same as an empty list.
+A parameters file cannot express an empty list: ``counterweights: []`` arrives as an unset
+parameter, which `declare_parameters` stores as an empty list, as it does for the empty
+defaults (``counterweights``, ``robot.anchors``).
 """
 
 import array
@@ -105,7 +106,11 @@ def declare_parameters(node):
     """
     for name, (default, _) in ALL_PARAMETERS.items():
         kind = parameter_type(default)
-        node.declare_parameter(name, default if default != [] else kind, descriptor(name))
+        declared = node.declare_parameter(name, default if default != [] else kind,
+                                          descriptor(name))
+        if declared.type_ == Parameter.Type.NOT_SET:
+            # an empty default, or an empty list in the parameters file: store []
+            node.set_parameters([Parameter(name, kind, [])])
     return node_config(current_values(node))
 
 
