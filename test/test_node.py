@@ -319,3 +319,18 @@ def test_invalid_start_up_parameters_exit_2(args, match):
     assert rc == 2, output
     assert match in output
     assert 'Traceback' not in output
+
+
+def test_four_cable_robot_from_parameters(client):
+    square = [-1.0, -1.0, 1.5, 1.0, -1.0, 1.5, 1.0, 1.0, 1.5, -1.0, 1.0, 1.5]
+    with parameters(client, {'robot.anchors': square}):
+        reply = client.send('plan_request', plan_request((0.2, -0.2, 0.8), (-0.2, 0.2, 0.5),
+                                                         TF))
+    assert reply.level == 'OK', reply.status.message
+    names = ['pulley_1', 'pulley_2', 'pulley_3', 'pulley_4']
+    assert reply.outputs['pulley_trajectory'].joint_names == names
+    assert all(len(p.effort) == 4 for p in reply.outputs['pulley_trajectory'].points)
+    assert len(reply.outputs['counterweights'].data) == 4
+    assert reply.outputs['counterweights'].layout.dim[0].size == 4
+    assert client.send('plan_request', plan_request(START, GOAL, TF)).outputs[
+        'pulley_trajectory'].joint_names == names[:3]

@@ -1,0 +1,166 @@
+"""
+End-to-end latency of the planner node: plan request published -> pulley trajectory received.
+
+Starts the installed ``cable-balance-planner`` (recording off) once with ``compare:=true``
+(the default: the unbalanced comparison is solved after the trajectories are published,
+before plan_status) and once with ``compare:=false``, sends the paper's Path 1 (balanced,
+(0.5, -0.3, 1.1) -> (-0.1, 0.45, 0.3) m in 1 s) one request at a time, and prints the median
+and 90th percentile of the latency to ``~/pulley_trajectory`` and to ``~/plan_status``, the
+node's own per-plan breakdown (solve, comparison) and the bare in-process ``plan()`` time
+of the same request. Target: median pulley latency <= 50 ms.
+
+DDS stays on loopback: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a ROS_DOMAIN_ID of its
+own (``--domain-id``, default 142) are set before rclpy is imported.
+
+Usage: ``python benchmarks/bench_node_latency.py [--requests 20] [--domain-id 142]``
+"""
+
+import argparse
+import os
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+START, GOAL, TF = (0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0
+WARM_UP = 3
+NODE = '/cable_balance_planner'
+
+
+def percentile(values, q):
+    """Return the q % point of `values` (q from 0 to 100), interpolated linearly."""
+    ordered = sorted(values)
+    k = (len(ordered) - 1) * q / 100.0
+    low = int(k)
+    high = min(low + 1, len(ordered) - 1)
+    return ordered[low] + (ordered[high] - ordered[low]) * (k - low)
+
+
+def bare_solve_ms(requests):
+    """Return median wall times (ms) of plan() without and with the comparison."""
+    from cable_balance_planner.core.planner import plan
+
+    out = {}
+    for compare in (False, True):
+        plan(START, GOAL, TF, compare=compare)
+        times = []
+        for _ in range(requests):
+            t0 = time.perf_counter()
+            result = plan(START, GOAL, TF, compare=compare)
+            times.append((time.perf_counter() - t0) * 1e3)
+            assert result.success, result.message
+        out[compare] = (statistics.median(times), result.solve_time_ms)
+    return out
+
+
+def run_node(compare, requests):
+    """Start the node, send the requests; return per-request latencies and status values."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import Transform, Vector3
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+    from trajectory_msgs.msg import MultiDOFJointTrajectoryPoint
+
+    exe = os.path.join(os.path.dirname(sys.executable), 'cable-balance-planner')
+    exe = exe if os.path.exists(exe) else shutil.which('cable-balance-planner')
+    log = tempfile.TemporaryFile(mode='w+')
+    process = subprocess.Popen([exe, '--ros-args', '-p', 'record:=false', '-p',
+                                f'compare:={"true" if compare else "false"}'],
+                               stdout=log, stderr=subprocess.STDOUT)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('cbp_latency_bench', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    arrivals = {'pulley': [], 'status': []}
+    node.create_subscription(JointTrajectory, f'{NODE}/pulley_trajectory',
+                             lambda m: arrivals['pulley'].append(time.perf_counter()), latched)
+    node.create_subscription(DiagnosticArray, f'{NODE}/plan_status',
+                             lambda m: arrivals['status'].append((time.perf_counter(), m)),
+                             latched)
+    pub = node.create_publisher(MultiDOFJointTrajectory, f'{NODE}/plan_request', 10)
+
+    def spin_until(predicate, timeout=60.0):
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline or process.poll() is not None:
+                log.seek(0)
+                raise RuntimeError('planner node not answering:\n' + log.read())
+            executor.spin_once(timeout_sec=0.01)
+
+    msg = MultiDOFJointTrajectory(joint_names=['end_effector'])
+    msg.header.frame_id = 'world'
+    for xyz, t in ((START, 0), (GOAL, TF)):
+        point = MultiDOFJointTrajectoryPoint()
+        point.time_from_start.sec = int(t)
+        point.transforms = [Transform(translation=Vector3(x=xyz[0], y=xyz[1], z=xyz[2]))]
+        msg.points.append(point)
+    rows = []
+    try:
+        spin_until(lambda: pub.get_subscription_count() > 0)
+        for i in range(WARM_UP + requests):
+            before = len(arrivals['status'])
+            t0 = time.perf_counter()
+            pub.publish(msg)
+            spin_until(lambda: len(arrivals['status']) > before and
+                       len(arrivals['pulley']) > before)
+            t_status, status = arrivals['status'][-1]
+            values = {kv.key: kv.value for kv in status.status[0].values}
+            assert status.status[0].level == b'\x00', status.status[0].message
+            if i >= WARM_UP:
+                rows.append({'pulley_ms': (arrivals['pulley'][-1] - t0) * 1e3,
+                             'status_ms': (t_status - t0) * 1e3,
+                             'solve_ms': float(values['solve_time_ms']),
+                             'compare_ms': float(values['compare_time_ms'])})
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        process.send_signal(signal.SIGINT)
+        process.wait(30)
+    return rows
+
+
+def main():
+    """Run the benchmark and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
+    parser.add_argument('--requests', type=int, default=20)
+    parser.add_argument('--domain-id', type=int, default=142)
+    args = parser.parse_args()
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
+    os.environ.pop('ROS_STATIC_PEERS', None)
+    os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='cbp_bench_log_'))
+
+    bare = bare_solve_ms(args.requests)
+    print(f'Path 1 balanced, {args.requests} requests each (after {WARM_UP} warm-up), '
+          f'ROS_DOMAIN_ID={args.domain_id}, loopback only')
+    print(f'bare plan() in-process, compare=False: median {bare[False][0]:6.1f} ms '
+          f'(solver {bare[False][1]:.1f} ms)')
+    print(f'bare plan() in-process, compare=True:  median {bare[True][0]:6.1f} ms')
+    print()
+    print(f'{"node":16s} {"pulley median":>14s} {"p90":>7s} {"status median":>14s} '
+          f'{"p90":>7s} {"solve":>7s} {"compare":>8s}  (ms)')
+    for compare in (True, False):
+        rows = run_node(compare, args.requests)
+        col = {k: [r[k] for r in rows] for k in rows[0]}
+        print(f'{"compare:=" + str(compare).lower():16s} '
+              f'{statistics.median(col["pulley_ms"]):14.1f} '
+              f'{percentile(col["pulley_ms"], 90):7.1f} '
+              f'{statistics.median(col["status_ms"]):14.1f} '
+              f'{percentile(col["status_ms"], 90):7.1f} '
+              f'{statistics.median(col["solve_ms"]):7.1f} '
+              f'{statistics.median(col["compare_ms"]):8.1f}')
+    print('\npulley: publish -> ~/pulley_trajectory received; status: -> ~/plan_status '
+          "received;\nsolve: the node's balanced solve (solve_time_ms); compare: its "
+          'unbalanced comparison (compare_time_ms)')
+
+
+if __name__ == '__main__':
+    main()
