@@ -49,7 +49,7 @@ LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
 # Generous bounds for a loaded 2-core machine.
 START_TIMEOUT = 60.0
-REPLY_TIMEOUT = 30.0
+REPLY_TIMEOUT = 60.0     # a cold compile cache costs ~10 s per robot size
 
 
 def check_installed_copy():
