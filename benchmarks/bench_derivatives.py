@@ -12,7 +12,10 @@ SymPy, differentiated symbolically and turned into NumPy code by ``lambdify`` wi
 subexpression elimination.
 """
 
+import multiprocessing
+import os
 import statistics
+import sys
 import time
 
 from cable_balance_planner.core import codegen
@@ -34,9 +37,11 @@ def timed(fn, repeat=20):
     return statistics.median(times)
 
 
-def sympy_functions(robot):
+def sympy_functions(robot, log=print):
     """State the model in SymPy, differentiate it, lambdify f and its Jacobian."""
     import sympy as sp
+
+    t0 = time.perf_counter()
 
     n = robot.n_cables
     y = sp.Matrix(sp.symbols(f'y0:{12 + n}'))
@@ -61,23 +66,43 @@ def sympy_functions(robot):
                    *(-sp.Matrix([H]).jacobian(mc)).T])
     tau_star = (J * M_inv * psi_2) / 2
     f = f.subs(dict(zip(tau, tau_star)))
+    log(f'  SymPy: f stated after {time.perf_counter() - t0:.1f} s')
     args = [*y, *mc]
     fun = sp.lambdify(args, f, modules='numpy', cse=True)
-    jac = sp.lambdify(args, f.jacobian(y).row_join(f.jacobian(mc)), modules='numpy', cse=True)
+    log(f'  SymPy: f lambdified after {time.perf_counter() - t0:.1f} s')
+    jacobian = f.jacobian(y).row_join(f.jacobian(mc))
+    log(f'  SymPy: Jacobian derived after {time.perf_counter() - t0:.1f} s')
+    jac = sp.lambdify(args, jacobian, modules='numpy', cse=True)
+    log(f'  SymPy: Jacobian lambdified after {time.perf_counter() - t0:.1f} s')
     return fun, jac
+
+
+def _sympy_row(queue):
+    """Build and time the SymPy functions (in a child process, so it can be given up)."""
+    robot = paper_robot()
+    t0 = time.perf_counter()
+    fun, jac = sympy_functions(robot, log=lambda text: print(text, file=sys.stderr, flush=True))
+    build = time.perf_counter() - t0
+    y, mc = _inputs()
+    args = [*y, *np.repeat(mc, NODES, axis=1)]
+    queue.put((build, timed(lambda: fun(*args), 5), timed(lambda: jac(*args), 5)))
+
+
+def _inputs():
+    rng = np.random.default_rng(0)
+    y = rng.normal(scale=0.1, size=(15, NODES))
+    y[0:3] = np.array([[0.1], [0.1], [0.8]])
+    return y, np.array([[1.0], [0.5], [2.0]])
 
 
 def main():
     """Print the table."""
+    limit = float(sys.argv[1]) if len(sys.argv) > 1 else 900.0   # seconds for SymPy
     robot = paper_robot()
-    rng = np.random.default_rng(0)
-    y = rng.normal(scale=0.1, size=(15, NODES))
-    y[0:3] = np.array([[0.1], [0.1], [0.8]])
-    mc = np.array([[1.0], [0.5], [2.0]])
+    y, mc = _inputs()
     theta = robot_theta(robot)
     print(f'{"method":34s} {"build s":>9s} {"f ms":>8s} {"jac ms":>8s}   (at {NODES} nodes)')
     t0 = time.perf_counter()
-    import os
     os.environ['CABLE_BALANCE_PLANNER_JIT'] = '0'
     vm = _canonical_functions.__wrapped__(3)
     build_vm = time.perf_counter() - t0
@@ -98,12 +123,17 @@ def main():
     except ImportError:
         print('SymPy: not installed (pip install sympy) - skipped')
         return
-    t0 = time.perf_counter()
-    fun, jac = sympy_functions(robot)
-    build_s = time.perf_counter() - t0
-    args = [*y, *np.repeat(mc, NODES, axis=1)]
-    print(f'{"SymPy + lambdify(cse=True), NumPy":34s} {build_s:9.3f} '
-          f'{timed(lambda: fun(*args), 5) * 1e3:8.3f} {timed(lambda: jac(*args), 5) * 1e3:8.3f}')
+    queue = multiprocessing.Queue()
+    child = multiprocessing.Process(target=_sympy_row, args=(queue,))
+    child.start()
+    child.join(limit)
+    name = 'SymPy + lambdify(cse=True), NumPy'
+    if child.is_alive():
+        child.terminate()
+        print(f'{name:34s} not built within {limit:g} s (see the stages on stderr)')
+        return
+    build_s, f_s, jac_s = queue.get()
+    print(f'{name:34s} {build_s:9.3f} {f_s * 1e3:8.3f} {jac_s * 1e3:8.3f}')
 
 
 if __name__ == '__main__':

@@ -19,7 +19,7 @@ cable_balance_planner:
       tol: 1.0e-4             # solve_bvp relative collocation residual
       bc_tol: 1.0e-8          # solve_bvp boundary residual
       max_nodes: 3000         # largest mesh
-      initial_nodes: 21       # uniform initial mesh
+      initial_nodes: 31       # uniform initial mesh
       time_budget: 2.0        # s: a solve that has not converged by then gives up
       kkt_tol: 1.0e-6         # (N m)^2 s / kg: counterweight KKT check
       max_active_set_iterations: 8

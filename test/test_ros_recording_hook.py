@@ -79,7 +79,8 @@ def test_every_request_and_output_is_recorded(context, tmp_path):
         assert set(fake.topics) == {f'{NODE}/{name}' for name in [*INPUTS, *OUTPUTS]}
         request = plan_request(START, GOAL, TF)
         node._on_request('plan_request', request)       # what the subscription calls
-        wait(lambda: fake.flushes == 1)
+        # two flushes a plan: the outputs before the status is built, then the status
+        wait(lambda: fake.flushes == 2)
         topics = [topic.rsplit('/', 1)[1] for topic, _, _ in fake.writes]
         assert topics == ['plan_request', *OUTPUTS]      # the request, then the outputs
         assert fake.writes[0][1] is request              # as received
@@ -91,7 +92,7 @@ def test_every_request_and_output_is_recorded(context, tmp_path):
         # a failing write is logged and reported in that plan's status; planning goes on
         fake.failing = (f'{NODE}/plan_request', f'{NODE}/pulley_trajectory')
         node._on_request('plan_request', plan_request(GOAL, START, TF))
-        wait(lambda: fake.flushes == 2)
+        wait(lambda: fake.flushes == 4)
         status = statuses(fake)[-1]
         assert status.level == b'\x00', status.message
         assert 'recording failed: recording write failed: [Errno 28] No space left' in \
@@ -103,7 +104,7 @@ def test_every_request_and_output_is_recorded(context, tmp_path):
         # recovered: the next status is clean
         fake.failing = ()
         node._on_request('goal_pose', goal_pose(GOAL))
-        wait(lambda: fake.flushes == 3)
+        wait(lambda: fake.flushes == 6)
         assert 'recording failed' not in statuses(fake)[-1].message
     finally:
         node.shutdown()

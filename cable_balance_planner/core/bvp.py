@@ -59,7 +59,7 @@ class SolverOptions:
     tol: float = 1e-4
     bc_tol: float = 1e-8
     max_nodes: int = 3000
-    initial_nodes: int = 21
+    initial_nodes: int = 31
     time_budget: float = 2.0
     kkt_tol: float = 1e-6
     max_active_set_iterations: int = 8

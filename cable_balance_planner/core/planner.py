@@ -121,7 +121,7 @@ def _solve(system, model, start, goal, final_time, mode, mc, options):
                         message=bvp.message, mode=mode, start=start, goal=goal,
                         final_time=final_time, robot=robot, counterweights=bvp.mc,
                         solve_time_ms=solve_time_ms, iterations=bvp.iterations,
-                        nodes=bvp.nodes, _system=system, _model=model)
+                        nodes=bvp.nodes, _system=system)
     if bvp.sol is None:
         return result
     sol = bvp.sol
@@ -133,7 +133,7 @@ def _solve(system, model, start, goal, final_time, mode, mc, options):
     if not result.success:
         return result
     result.objective = objective(system, sol.sol, bvp.mc, sol.x)
-    result.min_tension, result.min_tension_time = minimum_tensions(system, model, sol.sol,
-                                                                   bvp.mc, sol.x)
+    result.min_tension, result.min_tension_time = minimum_tensions(system, sol.sol, bvp.mc,
+                                                                   sol.x)
     result.tension_feasible = bool(np.all(result.min_tension >= robot.min_tension))
     return result

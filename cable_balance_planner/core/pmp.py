@@ -44,7 +44,8 @@ import casadi as ca
 import numpy as np
 
 from .codegen import compile_functions
-from .dynamics import (cable_jacobian, forward_dynamics, inertia_matrix, robot_theta,
+from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
+                       inertia_matrix, jacobian_rate, pulley_angles, robot_theta,
                        symbolic_robot)
 from .model import column
 
@@ -104,8 +105,26 @@ def _canonical_functions(n):
         ca.Function('psi_2', [X, tau, mc, theta],
                     [2.0 * inertia_matrix(X, mc, robot) @ ca.solve(J.T @ J, J.T @ tau)]),
         ca.Function('H', [y, tau, mc, theta], [H, ca.gradient(H, tau)]),
+        ca.Function('trajectory', [y, mc, theta], trajectory_outputs(y, mc, robot)),
     ]
     return compile_functions(functions, f'cbp_canonical_{n}')
+
+
+def trajectory_outputs(y, mc, robot):
+    """
+    Return what a sampled trajectory holds at state y, beyond X and X_dot.
+
+    X_ddot from the dynamics under the optimal torques (eq. 31), tau (eq. 27), the cable
+    lengths L and rates L_dot, L_ddot (eqs. 2-4, 7), the pulley angles beta (eq. 5) and the
+    cable tensions T (eq. 15): one function, so that sampling is one call.
+    """
+    X, X_dot, _, _, _ = split_state(y)
+    tau = optimal_torques(y, mc, robot)
+    X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
+    J = cable_jacobian(X, robot)
+    L_ddot = jacobian_rate(X, X_dot, robot) @ X_dot + J @ X_ddot
+    return [X_ddot, tau, cable_lengths(X, robot), J @ X_dot, L_ddot, pulley_angles(X, robot),
+            cable_tensions(X, X_dot, X_ddot, tau, mc, robot)]
 
 
 class CanonicalSystem:
@@ -150,6 +169,15 @@ class CanonicalSystem:
     def costates_from_torques(self, X, tau, mc):
         """psi_2 = 2 M_t (J^T J)^{-1} J^T tau, the inverse of eq. (27), shape (3, m)."""
         return np.array(self._fns['psi_2'](X, tau, column(mc), self.theta))
+
+    def trajectory(self, y, mc):
+        """
+        Return X_ddot (3, m), tau, L, L_dot, L_ddot, beta, T (each (n_c, m)) at states y.
+
+        See `trajectory_outputs`.
+        """
+        out = self._fns['trajectory'](y, column(mc), self.theta)
+        return tuple(np.array(v) for v in out)
 
     def hamiltonian(self, y, tau, mc):
         """H, shape (1, m), and H_tau, shape (n_c, m), eq. (33), for arbitrary torques."""

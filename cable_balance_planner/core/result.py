@@ -46,7 +46,7 @@ class Trajectory:
     L_ddot: np.ndarray
 
 
-def evaluate(system, model, sol, mc, t):
+def evaluate(system, sol, mc, t):
     """
     Evaluate the continuous solution `sol` (a callable y(t)) at times t.
 
@@ -55,13 +55,9 @@ def evaluate(system, model, sol, mc, t):
     """
     t = np.asarray(t, dtype=float)
     y = sol(t)
-    X, X_dot = y[0:3], y[3:6]
-    X_ddot = system.fun(y, mc)[3:6]
-    tau = system.torques(y, mc)
-    L, L_dot, L_ddot, beta = model.kinematics(X, X_dot, X_ddot)
-    T = model.cable_tensions(X, X_dot, X_ddot, tau, mc)
-    r = model.robot.pulley_radius
-    return Trajectory(t=t, X=X, X_dot=X_dot, X_ddot=X_ddot, tau=tau, T=T, beta=beta,
+    X_ddot, tau, L, L_dot, L_ddot, beta, T = system.trajectory(y, mc)
+    r = system.robot.pulley_radius
+    return Trajectory(t=t, X=y[0:3], X_dot=y[3:6], X_ddot=X_ddot, tau=tau, T=T, beta=beta,
                       beta_dot=-L_dot / r, beta_ddot=-L_ddot / r, L=L, L_dot=L_dot,
                       L_ddot=L_ddot)
 
@@ -76,7 +72,7 @@ def objective(system, sol, mc, mesh):
     return float(np.sum(w * np.sum(tau ** 2, axis=0)))
 
 
-def minimum_tensions(system, model, sol, mc, mesh):
+def minimum_tensions(system, sol, mc, mesh):
     """
     Smallest tension of each cable and when it occurs, eq. (15).
 
@@ -91,7 +87,7 @@ def minimum_tensions(system, model, sol, mc, mesh):
     h = np.diff(mesh)
     s = np.arange(TENSION_SEARCH_POINTS) / TENSION_SEARCH_POINTS
     t = np.append((mesh[:-1, None] + h[:, None] * s).ravel(), mesh[-1])
-    T = evaluate(system, model, sol, mc, t).T
+    T = evaluate(system, sol, mc, t).T
     k = np.argmin(T, axis=1)
     rows = np.arange(T.shape[0])
     T_min, t_min = T[rows, k], t[k]
@@ -170,7 +166,6 @@ class PlanResult:
     mesh: np.ndarray = None
     sol: object = None
     _system: object = field(default=None, repr=False)
-    _model: object = field(default=None, repr=False)
 
     def state(self, t):
         """Continuous solution y(t) = [X, X_dot, psi_1, psi_2, mu], shape (12 + n, m)."""
@@ -180,7 +175,7 @@ class PlanResult:
         """Trajectory at arbitrary times t in [0, tf]."""
         if self.sol is None:
             raise RuntimeError(f'no trajectory: the plan failed ({self.status})')
-        return evaluate(self._system, self._model, self.sol, self.counterweights, t)
+        return evaluate(self._system, self.sol, self.counterweights, t)
 
     def sample(self, samples=101):
         """Trajectory at `samples` uniform times, t[0] = 0 and t[-1] = tf."""

@@ -26,9 +26,11 @@ one header; then, with ``compare``, plans the same task unbalanced for
 rejected request publishes nothing but its ERROR status.
 
 Recording (parameter ``record``): a ``BagRecorder`` (module ``recorder``) gets every
-received request and every published message, a flush after every plan, and is closed at
-shutdown. A recording failure (OSError) is logged and mentioned in that plan's status;
-planning goes on.
+received request and every published message, and is closed at shutdown. A plan's outputs
+are flushed before its status is built, and the status is recorded and flushed before it
+is published, so a plan whose status a client has received survives a ``kill -9``. A
+recording failure (OSError) is logged and mentioned in that plan's status (a failure of
+the status's own flush in the next one); planning goes on.
 """
 
 from dataclasses import dataclass
@@ -197,7 +199,7 @@ class PlannerNode(Node):
             for name, endpoint in topics.items():
                 kind = INPUTS.get(name) or OUTPUTS[name]
                 self._recording.call('add_topic', endpoint.topic_name, kind, qos)
-        self._publish_lock = threading.Lock()
+        self._publish_lock = threading.RLock()
         self._queue = queue.Queue()
         self._received = 0
         self._worker = threading.Thread(target=self._work, name='planner', daemon=True)
@@ -324,6 +326,10 @@ class PlannerNode(Node):
         if header is None:
             header = Header(stamp=self._stamp(self._config.params['stamp_policy']),
                             frame_id=self._config.params['frame_id'])
+        # The plan's outputs reach the disk before the status is built, so that this status
+        # reports a failure of that flush; the status itself is recorded and flushed before
+        # it is published: a client that has the status can rely on both being on disk.
+        self._recording.call('flush')
         errors = self._recording.take_errors()
         if errors:
             message += f'; recording failed: {errors[0]}'
@@ -338,10 +344,14 @@ class PlannerNode(Node):
             self.get_logger().error(f'request {request.request_id} ({request.topic}): {message}')
         else:
             self.get_logger().info(f'request {request.request_id} ({request.topic}): {message}')
-        self._publish('plan_status', messages.plan_status(header, level, message, values))
-        self._recording.call('flush')
+        status = messages.plan_status(header, level, message, values)
+        with self._publish_lock:
+            self._recording.call('write', self._pubs['plan_status'].topic_name, status,
+                                 self._now_ns())
+            self._recording.call('flush')
+            self._publish('plan_status', status, record=False)
 
-    def _publish(self, name, msg):
+    def _publish(self, name, msg, record=True):
         with self._publish_lock:
             try:
                 self._pubs[name].publish(msg)
@@ -349,7 +359,9 @@ class PlannerNode(Node):
                 if rclpy.ok(context=self.context):
                     raise
                 return
-            self._recording.call('write', self._pubs[name].topic_name, msg, self._now_ns())
+            if record:
+                self._recording.call('write', self._pubs[name].topic_name, msg,
+                                     self._now_ns())
 
     def _stamp(self, policy):
         return Time() if policy == 'zero' else self.get_clock().now().to_msg()
