@@ -5,6 +5,7 @@ The environment (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a random ROS_DOMAIN_ID
 from conftest.py through os.environ; started processes inherit it.
 """
 
+import contextlib
 from dataclasses import dataclass
 import filecmp
 import os
@@ -50,6 +51,17 @@ LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
 # Generous bounds for a loaded 2-core machine.
 START_TIMEOUT = 60.0
 REPLY_TIMEOUT = 60.0     # a cold compile cache costs ~10 s per robot size
+
+
+@contextlib.contextmanager
+def rclpy_context():
+    """Yield an initialised rclpy Context of its own, and shut it down afterwards."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
 
 
 def check_installed_copy():

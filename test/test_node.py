@@ -15,9 +15,8 @@ import time
 from cable_balance_planner.core.planner import plan
 import numpy as np
 from planner_client import check_installed_copy, goal_pose, NodeProcess, plan_request
-from planner_client import PLAN_OUTPUTS, PlannerClient
+from planner_client import PLAN_OUTPUTS, PlannerClient, rclpy_context
 import pytest
-import rclpy
 
 START, GOAL, TF = (0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0     # paper Path 1
 OTHER = (0.1, 0.1, 0.5)
@@ -27,10 +26,8 @@ SAMPLES = 101                                                    # 100 Hz over 1
 @pytest.fixture(scope='module')
 def context():
     check_installed_copy()
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
+    with rclpy_context() as ctx:
+        yield ctx
 
 
 @pytest.fixture(scope='module')

@@ -16,9 +16,8 @@ from mcap.reader import make_reader, NonSeekingReader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 from planner_client import check_installed_copy, goal_pose, NodeProcess, plan_request
-from planner_client import PlannerClient
+from planner_client import PlannerClient, rclpy_context
 import pytest
-import rclpy
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 import yaml
@@ -32,10 +31,8 @@ REPLAY = os.path.join(os.path.dirname(sys.executable), 'cable-balance-replay')
 @pytest.fixture(scope='module')
 def context():
     check_installed_copy()
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
+    with rclpy_context() as ctx:
+        yield ctx
 
 
 def run_planner(context, record_dir, requests):
@@ -119,7 +116,7 @@ def test_kill_9_after_two_plans_loses_neither(context, tmp_path):
 
 def test_clean_shutdown_finalizes_a_bag_both_readers_open(context, tmp_path):
     node, client, replies = run_planner(context, tmp_path, requests())
-    assert node.stop(signal.SIGTERM) == 0
+    assert node.stop(signal.SIGTERM) == 0, node.output()
     client.destroy()
     bag = bag_dir(tmp_path)
     (mcap_file,) = [f for f in os.listdir(bag) if f.endswith('.mcap')]

@@ -9,9 +9,8 @@ import os
 import time
 
 from cable_balance_planner.ros.node import INPUTS, OUTPUTS, PlannerNode, RecordingHook
-from planner_client import goal_pose, plan_request
+from planner_client import goal_pose, plan_request, rclpy_context
 import pytest
-import rclpy
 
 START, GOAL, TF = (0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0
 NAMESPACE = '/hook_test'
@@ -45,10 +44,8 @@ class FakeRecorder:
 
 @pytest.fixture
 def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
+    with rclpy_context() as ctx:
+        yield ctx
 
 
 def make_node(context, factory, tmp_path):

@@ -796,13 +796,19 @@ def rebuild_metadata(bag, write=True):
         The BagMetadata.
 
     """
-    bag_path, mcap_path = resolve_bag(bag)
-    contents = read_mcap(mcap_path)
-    topics, start, end = contents.topics()
-    metadata = bag_metadata(os.path.basename(mcap_path), topics, start, end)
+    bag_path, mcap_path, _, metadata = _read_bag(bag)
     if write:
         write_metadata_file(bag_path, metadata)
     return metadata
+
+
+def _read_bag(bag):
+    """Return the bag directory, MCAP path, McapContents and BagMetadata of a bag."""
+    bag_path, mcap_path = resolve_bag(bag)
+    contents = read_mcap(mcap_path)
+    topics, start, end = contents.topics()
+    return bag_path, mcap_path, contents, bag_metadata(os.path.basename(mcap_path), topics,
+                                                       start, end)
 
 
 def repair_bag(bag):
@@ -820,10 +826,7 @@ def repair_bag(bag):
         The BagMetadata.
 
     """
-    bag_path, mcap_path = resolve_bag(bag)
-    contents = read_mcap(mcap_path)
-    topics, start, end = contents.topics()
-    metadata = bag_metadata(os.path.basename(mcap_path), topics, start, end)
+    bag_path, mcap_path, contents, metadata = _read_bag(bag)
     if not contents.complete:
         tmp = mcap_path + '.repair'
         try:
