@@ -16,13 +16,16 @@ import time
 import numpy as np
 from scipy.integrate import solve_bvp
 from scipy.interpolate import PPoly
-from scipy.optimize import lsq_linear
+from scipy.optimize import lsq_linear, minimize
 
 from .pmp import N_CORE
+from .result import objective
 
 # Mesh limit of each attempt before the last: a solve that needs more nodes than this has
 # usually lost its way, and a continuation finds the solution faster.
 ATTEMPT_NODES = 600
+# Largest number of L-BFGS-B iterations of `descend_masses`.
+DESCENT_ITERATIONS = 40
 # Smallest row scale of the co-states and mu (state_scale).
 SCALE_FLOOR = 1e-6
 # Motion-time continuations tried in turn when the direct attempt fails: fractions of tf.
@@ -418,7 +421,7 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
     balanced = mc_fixed is None
     attempt_nodes = min(ATTEMPT_NODES, options.max_nodes)
 
-    def from_guess(tf, max_nodes):
+    def from_guess(tf, max_nodes=attempt_nodes):
         t = np.linspace(0.0, tf, options.initial_nodes)
         if balanced:
             mc, at_bound = best_counterweights(model, *minimum_jerk(start, goal, tf, t), t,
@@ -429,35 +432,115 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
         return active_set(system, start, goal, t, y, mc, ~at_bound, options, deadline,
                           balanced=balanced, mc_max=mc_max, max_nodes=max_nodes)
 
-    first = from_guess(final_time, attempt_nodes)
-    iterations = first.iterations
-    if first.status == 'success':
-        return first
-    for ladder in CONTINUATION_LADDERS:
-        if first.status == 'time_budget' or time.perf_counter() > deadline:
-            break
-        result = from_guess(ladder[0] * final_time, attempt_nodes)
-        iterations += result.iterations
+    def by_time_continuation(ladder):
+        result = from_guess(ladder[0] * final_time)
         for fraction in ladder[1:]:
             if result.status != 'success':
                 break
             t, y = rescale_time(result.sol, fraction * final_time)
-            result = active_set(system, start, goal, t, y, result.mc, result.free, options,
-                                deadline, balanced=balanced, mc_max=mc_max,
-                                max_nodes=attempt_nodes)
-            iterations += result.iterations
-        if result.status == 'success':
-            result.iterations = iterations
-            return result
-    if options.max_nodes > attempt_nodes and time.perf_counter() < deadline:
-        result = from_guess(final_time, options.max_nodes)
+            step = active_set(system, start, goal, t, y, result.mc, result.free, options,
+                              deadline, balanced=balanced, mc_max=mc_max,
+                              max_nodes=attempt_nodes)
+            step.iterations += result.iterations
+            result = step
+        return result
+
+    attempts = [from_guess]
+    if balanced:
+        attempts.append(lambda: descend_masses(system, model, start, goal, final_time,
+                                               options, deadline, mc_max, attempt_nodes))
+    attempts += [lambda ladder=ladder: by_time_continuation(ladder)
+                 for ladder in CONTINUATION_LADDERS]
+    if options.max_nodes > attempt_nodes:
+        attempts.append(lambda: from_guess(final_time, options.max_nodes))
+    first, iterations = None, 0
+    for attempt in attempts:
+        result = attempt(final_time) if attempt is from_guess else attempt()
         iterations += result.iterations
         if result.status == 'success':
             result.iterations = iterations
             return result
+        first = first or result
+        if time.perf_counter() > deadline:
+            break
     if time.perf_counter() > deadline and first.status != 'time_budget':
         first.status = 'time_budget'
         first.message = (f'no convergence within the time budget of {options.time_budget:g} '
                          f's (first attempt: {first.message})')
     first.iterations = iterations
     return first
+
+
+class _DescentFailed(Exception):
+    """A fixed-mode solve of `descend_masses` failed; carries its BVPSolution."""
+
+    def __init__(self, result):
+        super().__init__(result.status)
+        self.result = result
+
+
+def descend_masses(system, model, start, goal, final_time, options, deadline, mc_max,
+                   max_nodes):
+    """
+    Find the balanced optimum by minimising J(mc) over fixed-mode solves, then polish it.
+
+    The fallback of the balanced mode when the simultaneous BVP does not converge from the
+    initial guess (typically long, slow motions, whose best counterweights are far from those
+    that suit the minimum-jerk motion): each fixed-mode solve gives J (eq. 32) and its exact
+    gradient dJ/dmc = -mu(tf) (eq. 36), so L-BFGS-B with the bounds 0 <= mc <= mc_max finds
+    the optimal masses; every solve starts from the previous one. The simultaneous BVP,
+    started from the last solution, then settles the optimum and its active set exactly.
+
+    Parameters
+    ----------
+    system : CanonicalSystem
+        The canonical equations and their Jacobians.
+    model : RobotModel
+        The robot's dynamics, for the initial guess.
+    start, goal : ndarray, shape (3,)
+        Rest positions at the ends of the motion.
+    final_time : float
+        Motion time tf.
+    options : SolverOptions
+        Tolerances and the KKT tolerance.
+    deadline : float
+        time.perf_counter() value after which the solve is abandoned.
+    mc_max : float
+        Upper counterweight bound, kg.
+    max_nodes : int
+        Mesh limit of each solve.
+
+    Returns
+    -------
+    BVPSolution
+
+    """
+    n = system.n_cables
+    t = np.linspace(0.0, final_time, options.initial_nodes)
+    mc0, _ = best_counterweights(model, *minimum_jerk(start, goal, final_time, t), t, mc_max)
+    last = {'t': t, 'y': initial_guess(system, model, start, goal, final_time, mc0, t),
+            'iterations': 0}
+
+    def J_and_gradient(mc):
+        result = solve_fixed_set(system, start, goal, last['t'], last['y'], mc,
+                                 np.zeros(n, bool), options, deadline, max_nodes=max_nodes)
+        last['iterations'] += result.iterations
+        if result.status != 'success':
+            raise _DescentFailed(result)
+        last.update(t=result.sol.x, y=result.sol.y)
+        return objective(system, result.sol.sol, mc, result.sol.x), -result.sol.y[N_CORE:, -1]
+
+    upper = mc_max if np.isfinite(mc_max) else None
+    try:
+        found = minimize(J_and_gradient, mc0, jac=True, method='L-BFGS-B',
+                         bounds=[(0.0, upper)] * n,
+                         options={'maxiter': DESCENT_ITERATIONS, 'gtol': options.kkt_tol})
+    except _DescentFailed as failure:
+        failure.result.iterations = last['iterations']
+        return failure.result
+    mc = np.clip(found.x, 0.0, mc_max)
+    result = active_set(system, start, goal, last['t'], last['y'], mc,
+                        (mc > 0.0) & (mc < mc_max), options, deadline, balanced=True,
+                        mc_max=mc_max, max_nodes=max_nodes)
+    result.iterations += last['iterations']
+    return result
