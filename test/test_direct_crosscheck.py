@@ -9,7 +9,12 @@ both modes, the indirect objective must equal it to 1e-4 relative and never be h
 to the indirect solution's own discretisation error).
 """
 
+import time
+
 from cable_balance_planner import plan
+from cable_balance_planner.core.bvp import descend_masses, SolverOptions
+from cable_balance_planner.core.model import RobotModel
+from cable_balance_planner.core.pmp import CanonicalSystem
 from cable_balance_planner.core.robot import paper_robot
 from direct_reference import solve_direct
 import numpy as np
@@ -67,3 +72,30 @@ def test_indirect_equals_direct(name, mode):
 def test_the_random_paths_exercise_the_counterweight_bounds():
     active = [plan(*path, compare=False).active_bounds for path in random_paths()]
     assert sum(1 for bounds in active if bounds) >= 2, active
+
+
+# A long, slow move whose optimal masses (2.73, 2.36, 4.14 kg) are far from those that suit
+# the minimum-jerk guess (1.84, 1.52, 3.11 kg): the simultaneous BVP from the guess does not
+# converge, the descent in the masses (bvp.descend_masses) does.
+HARD_BALANCED = ((-0.26031525, -0.09398052, 0.72634329), (-0.05445652, 0.55203704, 1.28713642),
+                 2.3605913859796286)
+
+
+def test_hard_balanced_task_reaches_the_direct_optimum():
+    robot = paper_robot()
+    result = plan(*HARD_BALANCED, compare=False)
+    assert result.success, f'{result.status}: {result.message}'
+    direct = solve_direct(robot.P, robot.mass, robot.pulley_radius, robot.pulley_inertia,
+                          robot.damping, robot.gravity, *HARD_BALANCED)
+    assert abs(result.objective / direct.objective - 1.0) < RTOL
+    np.testing.assert_allclose(result.counterweights, direct.counterweights, atol=2e-3)
+
+
+def test_descent_in_the_masses_alone_finds_the_paper_optimum():
+    robot = paper_robot()
+    start, goal, tf = PATHS['path1']
+    result = descend_masses(CanonicalSystem(robot), RobotModel(robot), np.array(start),
+                            np.array(goal), tf, SolverOptions(), time.perf_counter() + 10.0,
+                            np.inf, 600)
+    assert result.status == 'success'
+    np.testing.assert_allclose(result.mc, [0.9420, 0.0908, 2.0961], atol=1e-3)
