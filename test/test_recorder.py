@@ -17,6 +17,7 @@ import time
 
 from bag_samples import declare_topics, goal_pose, GOALS, INPUTS, LATCHED, NS, OUTPUTS
 from bag_samples import record_plan, sample_plans, write_recording
+from cable_balance_planner.ros import bag_format, bag_reader
 from cable_balance_planner.ros import recorder as rec
 from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader, NonSeekingReader
@@ -211,7 +212,7 @@ def test_rosbags_reader_reads_every_message(recording):
         assert set(connections) == set(INPUTS) | set(OUTPUTS)
         for topic, c in connections.items():
             msg_type = {**INPUTS, **OUTPUTS}[topic]
-            assert c.msgtype == rec.type_name(msg_type)
+            assert c.msgtype == bag_format.type_name(msg_type)
             assert c.msgcount == sum(1 for w in written if w[0] == topic)
             qos = c.ext.offered_qos_profiles[0]
             assert qos.durability.name == ('TRANSIENT_LOCAL' if topic in OUTPUTS
@@ -256,7 +257,7 @@ def test_metadata_yaml_matches_the_mcap(recording):
                                                      'liveliness'))
         assert qos['deadline'] == {'sec': 0, 'nsec': 0}
     # the same metadata comes back from the MCAP file alone
-    assert rec.rebuild_metadata(recorder.bag_path, write=False) == info
+    assert bag_reader.rebuild_metadata(recorder.bag_path, write=False) == info
 
 
 # --- errors --------------------------------------------------------------------------------
@@ -402,9 +403,9 @@ def test_sigkill_after_two_plans_loses_neither(tmp_path):
     with open(os.path.join(bag, 'metadata.yaml')) as stream:
         info = yaml.safe_load(stream)['rosbag2_bagfile_information']
     assert info['message_count'] == flushed
-    assert rec.rebuild_metadata(bag, write=False) == info
+    assert bag_reader.rebuild_metadata(bag, write=False) == info
     # repaired, it opens in rosbags (which needs the summary) with both plans
-    rec.repair_bag(bag)
+    bag_reader.repair_bag(bag)
     with Reader(bag) as reader:
         assert reader.message_count == flushed
         statuses = [c for c, _, _ in reader.messages() if c.topic == NS + 'plan_status']

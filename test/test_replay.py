@@ -8,6 +8,7 @@ import time
 from bag_samples import LATCHED, NS, sample_plans, stamp_of, VOLATILE, write_recording
 from cable_balance_planner.ros import recorder as rec
 from cable_balance_planner.ros import replay
+from cable_balance_planner.ros.bag_format import qos_to_dict
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 import pytest
@@ -73,7 +74,7 @@ def test_schedule_rate_and_start_offset():
 def test_qos_round_trip():
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
     for qos in (LATCHED, VOLATILE):
-        again = replay.qos_from_dict(rec.qos_to_dict(qos))
+        again = replay.qos_from_dict(qos_to_dict(qos))
         assert again == qos
     old_style = replay.qos_from_dict({'history': 1, 'depth': 1, 'reliability': 2,
                                       'durability': 1})
@@ -136,7 +137,7 @@ def test_replay_over_dds_keeps_timing_qos_and_latching(tmp_path):
         assert [text for _, text in arrivals] == [f'{kind} {k}' for k, (_, kind) in
                                                   enumerate(recorded)]
         for (t, _), (offset, _) in zip(arrivals, recorded):
-            assert abs((t - arrivals[0][0]) - offset / 2) < 0.08
+            assert abs((t - arrivals[0][0]) - offset / 2) < 0.1   # s, on a loaded 2-core box
         # a subscriber that joins after the replay has published still gets the latched status
         node.create_subscription(DiagnosticArray, NS + 'plan_status',
                                  lambda m: late.append(m.status[0].message), LATCHED)

@@ -10,7 +10,7 @@ motion), `boundary_conditions` and `bc_jacobian` (eqs. 29, 37), `solve_fixed_set
 Failures are reported as a status word and a message, never raised.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import time
 
 import numpy as np
@@ -24,8 +24,10 @@ from .result import objective
 # Mesh limit of each attempt before the last: a solve that needs more nodes than this has
 # usually lost its way, and a continuation finds the solution faster.
 ATTEMPT_NODES = 600
-# Largest number of L-BFGS-B iterations of `descend_masses`.
+# Largest number of L-BFGS-B iterations of `descend_masses`, and the solve_bvp tolerance of
+# its fixed-mode solves (the final simultaneous solve uses options.tol).
 DESCENT_ITERATIONS = 40
+DESCENT_TOL = 1e-3
 # Smallest row scale of the co-states and mu (state_scale).
 SCALE_FLOOR = 1e-6
 # Motion-time continuations tried in turn when the direct attempt fails: fractions of tf.
@@ -518,17 +520,34 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
     n = system.n_cables
     t = np.linspace(0.0, final_time, options.initial_nodes)
     mc0, _ = best_counterweights(model, *minimum_jerk(start, goal, final_time, t), t, mc_max)
-    last = {'t': t, 'y': initial_guess(system, model, start, goal, final_time, mc0, t),
-            'iterations': 0}
+    # the descent only has to bring the masses near the optimum: coarser solves suffice
+    coarse = replace(options, tol=max(options.tol, DESCENT_TOL))
+    # the first fixed-mode solve may need the continuations of solve_balancing itself
+    remaining = deadline - time.perf_counter()
+    if remaining <= 0.0:
+        return BVPSolution('time_budget', f'no convergence within the time budget of '
+                           f'{options.time_budget:g} s', None, mc0, np.zeros(n, bool), 0, 0)
+    first = solve_balancing(system, model, start, goal, final_time,
+                            replace(coarse, time_budget=remaining), mc_fixed=mc0)
+    if first.status != 'success':
+        return first
+    last = {'t': first.sol.x, 'y': first.sol.y, 'iterations': first.iterations}
 
     def J_and_gradient(mc):
         result = solve_fixed_set(system, start, goal, last['t'], last['y'], mc,
-                                 np.zeros(n, bool), options, deadline, max_nodes=max_nodes)
+                                 np.zeros(n, bool), coarse, deadline, max_nodes=max_nodes)
         last['iterations'] += result.iterations
-        if result.status != 'success':
+        if result.status == 'success':
+            J = objective(system, result.sol.sol, mc, result.sol.x)
+            last.update(t=result.sol.x, y=result.sol.y, mc=mc.copy(), J=J)
+            return J, -result.sol.y[N_CORE:, -1]
+        if result.status == 'time_budget' or 'mc' not in last:
             raise _DescentFailed(result)
-        last.update(t=result.sol.x, y=result.sol.y)
-        return objective(system, result.sol.sol, mc, result.sol.x), -result.sol.y[N_CORE:, -1]
+        # A step too far for the BVP: a smooth penalty rising away from the last solved
+        # masses makes the line search step back towards them.
+        scale = max(last['J'], 1.0)
+        d = mc - last['mc']
+        return scale * (1.0 + d @ d), 2.0 * scale * d
 
     upper = mc_max if np.isfinite(mc_max) else None
     try:

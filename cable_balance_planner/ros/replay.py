@@ -24,8 +24,8 @@ import re
 import sys
 import time
 
-from .recorder import BagError, parse_qos_profiles, read_mcap, rebuild_metadata, repair_bag
-from .recorder import resolve_bag
+from .bag_format import parse_qos_profiles
+from .bag_reader import BagError, read_mcap, rebuild_metadata, repair_bag, resolve_bag
 
 NODE = 'cable_balance_planner'
 GOAL_POSE = f'/{NODE}/goal_pose'

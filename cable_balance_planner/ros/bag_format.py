@@ -1,0 +1,309 @@
+"""
+The rosbag2 (Jazzy) bag format of the recordings: type names, schemas, QoS and metadata.
+
+Follows rosbag2_storage_mcap ``mcap_storage.cpp``, rosbag2_storage ``yaml.hpp`` / ``qos.cpp``
+and rosbag2_cpp ``local_message_definition_source.cpp``; `recorder` writes with it and
+`bag_reader` reads, rebuilds and repairs with it. See ``doc/recording.md``.
+"""
+
+import json
+import os
+import re
+import sys
+
+from mcap.writer import CompressionType, LIBRARY_IDENTIFIER
+import yaml
+
+METADATA_VERSION = 9
+STORAGE_IDENTIFIER = 'mcap'
+SERIALIZATION_FORMAT = 'cdr'
+PROFILE = 'ros2'
+ROS_DISTRO = 'jazzy'
+METADATA_FILE = 'metadata.yaml'
+#: rosbag2's BagMetadata starting_time when the bag holds no message (time_point max)
+NO_START_TIME = 2 ** 63 - 1
+DEFINITION_SEPARATOR = '=' * 80
+LIBRARY = f'cable_balance_planner; {LIBRARY_IDENTIFIER}'
+
+COMPRESSION = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD,
+               'lz4': CompressionType.LZ4}
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+
+# rosbag2_cpp local_message_definition_source.cpp: field types of a .msg file and the
+# includes of an .idl file (applied to the whole text, comments included, as there).
+_MSG_FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
+_IDL_INCLUDE = re.compile(r'(?:^|\n)#include\s+(?:"|<)([a-zA-Z0-9_/]+)\.idl(?:"|>)')
+_PRIMITIVE_TYPES = frozenset((
+    'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
+    'int32', 'uint32', 'int64', 'uint64', 'string'))
+_ROS_NAME = r'[a-zA-Z][a-zA-Z0-9_]*'
+_TYPE_NAME = re.compile(rf'^({_ROS_NAME})/(?:({_ROS_NAME})/)?({_ROS_NAME})$')
+
+
+# --- message types: names, definitions, hashes ---------------------------------------------
+
+def type_name(msg_type):
+    """Return the ROS 2 type name ``pkg/msg/Type`` of an rclpy message class."""
+    parts = msg_type.__module__.split('.')
+    return f'{parts[0]}/{parts[1]}/{msg_type.__name__}'
+
+
+def share_directories():
+    """Return the ``share`` directories to search for interface files (ament prefixes)."""
+    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    seen, out = set(), []
+    for prefix in prefixes:
+        share = os.path.join(prefix, 'share')
+        if share not in seen and os.path.isdir(share):
+            seen.add(share)
+            out.append(share)
+    return out
+
+
+def _interface_file(name, extension):
+    match = _TYPE_NAME.match(name)
+    if not match:
+        raise LookupError(f'not a ROS 2 type name: {name!r}')
+    package, namespace, short = match.group(1), match.group(2) or 'msg', match.group(3)
+    for share in share_directories():
+        path = os.path.join(share, package, namespace, short + extension)
+        if os.path.isfile(path):
+            return path
+    raise LookupError(f'no {extension} file for {name} in {share_directories()}')
+
+
+def _read_text(path):
+    with open(path, 'rb') as stream:
+        return stream.read().decode('utf-8')
+
+
+def message_definition(name):
+    r"""
+    Return (encoding, text) of the full definition of type `name`, as rosbag2 records it.
+
+    The text is the root ``.msg`` file followed, for each dependency not yet written
+    (sorted, depth first), by ``\n``, a line of 80 ``=``, ``MSG: pkg/Type`` and its
+    ``.msg`` file; encoding ``ros2msg``. Without ``.msg`` files the ``.idl`` files are used
+    the same way (``IDL: pkg/msg/Type``, encoding ``ros2idl``); without either, ('', '').
+
+    Parameters
+    ----------
+    name : str
+        ``pkg/msg/Type`` (or ``pkg/Type``).
+
+    """
+    for fmt, extension, label in (('ros2msg', '.msg', 'MSG'), ('ros2idl', '.idl', 'IDL')):
+        try:
+            text = _definition_text(name, extension, label)
+        except LookupError:
+            continue
+        return fmt, (text if fmt == 'ros2msg' else _delimiter(label, name) + text)
+    return '', ''
+
+
+def _delimiter(label, name):
+    return f'{DEFINITION_SEPARATOR}\n{label}: {name}\n'
+
+
+def _dependencies(text, extension, package):
+    if extension == '.idl':
+        return set(_IDL_INCLUDE.findall(text))
+    deps = set()
+    for field_type in _MSG_FIELD_TYPE.findall(text):
+        if field_type in _PRIMITIVE_TYPES:
+            continue
+        deps.add(field_type if '/' in field_type else f'{package}/{field_type}')
+    return deps
+
+
+def _definition_text(root, extension, label, max_depth=50):
+    seen = set()
+
+    def append(name, depth):
+        if depth <= 0:
+            raise RecursionError(f'definition of {root} nests too deep')
+        text = _read_text(_interface_file(name, extension))
+        result = text
+        for dep in sorted(_dependencies(text, extension, name.split('/')[0])):
+            if dep not in seen:
+                seen.add(dep)
+                result += '\n' + _delimiter(label, dep) + append(dep, depth - 1)
+        return result
+
+    return append(root, max_depth)
+
+
+def type_description_hash(name):
+    """Return the RIHS01 type hash of `name` from its installed ``.json``, or ''."""
+    try:
+        path = _interface_file(name, '.json')
+        with open(path) as stream:
+            hashes = json.load(stream)['type_hashes']
+    except (LookupError, OSError, ValueError, KeyError):
+        return ''
+    full = name if name.count('/') == 2 else name.replace('/', '/msg/', 1)
+    for entry in hashes:
+        if entry.get('type_name') == full:
+            return entry.get('hash_string', '')
+    return ''
+
+
+# --- QoS and metadata YAML -----------------------------------------------------------------
+
+def _policy(value):
+    name = getattr(value, 'name', None)
+    return name.lower() if isinstance(name, str) else str(value).lower()
+
+
+def _rmw_time(duration):
+    ns = int(getattr(duration, 'nanoseconds', duration))
+    return {'sec': ns // 1_000_000_000, 'nsec': ns % 1_000_000_000}
+
+
+def qos_to_dict(qos):
+    """
+    Return the rosbag2 (metadata version 9) map of one QoS profile.
+
+    Parameters
+    ----------
+    qos : rclpy.qos.QoSProfile or dict
+        A dict is taken as already in rosbag2 form.
+
+    """
+    if isinstance(qos, dict):
+        return dict(qos)
+    return {
+        'history': _policy(qos.history),
+        'depth': int(qos.depth),
+        'reliability': _policy(qos.reliability),
+        'durability': _policy(qos.durability),
+        'deadline': _rmw_time(qos.deadline),
+        'lifespan': _rmw_time(qos.lifespan),
+        'liveliness': _policy(qos.liveliness),
+        'liveliness_lease_duration': _rmw_time(qos.liveliness_lease_duration),
+        'avoid_ros_namespace_conventions': bool(qos.avoid_ros_namespace_conventions),
+    }
+
+
+class _Dumper(yaml.SafeDumper):
+    """YAML in yaml-cpp's block layout: sequences indented under their key, null as ~."""
+
+    def increase_indent(self, flow=False, indentless=False):
+        return super().increase_indent(flow, False)
+
+
+_Dumper.add_representer(
+    type(None), lambda dumper, _: dumper.represent_scalar('tag:yaml.org,2002:null', '~'))
+
+
+def dump_yaml(data):
+    """Return `data` as block YAML, keys in insertion order."""
+    return yaml.dump(data, Dumper=_Dumper, default_flow_style=False, sort_keys=False,
+                     allow_unicode=True, width=1 << 16)
+
+
+def qos_profiles_yaml(profiles):
+    """Return the channel metadata value ``offered_qos_profiles`` for a list of profiles."""
+    return dump_yaml([qos_to_dict(q) for q in profiles])
+
+
+def parse_qos_profiles(text):
+    """Return the list of QoS maps of an ``offered_qos_profiles`` value ([] when empty)."""
+    if isinstance(text, list):
+        return text
+    if not text or not text.strip():
+        return []
+    profiles = yaml.safe_load(text)
+    return profiles if isinstance(profiles, list) else []
+
+
+def bag_metadata(file_name, topics, start_ns=None, end_ns=None):
+    """
+    Return rosbag2's BagMetadata (version 9) for one MCAP file, as a dict.
+
+    Parameters
+    ----------
+    file_name : str
+        The MCAP file name, relative to the bag directory.
+    topics : list of dict
+        Each with name, type, offered_qos_profiles (list of maps), type_description_hash
+        and message_count, in channel order.
+    start_ns, end_ns : int, optional
+        Smallest and largest message log time; None when there is no message.
+
+    """
+    count = sum(t['message_count'] for t in topics)
+    if count == 0 or start_ns is None:
+        start_ns, duration = NO_START_TIME, 0
+    else:
+        duration = max(0, end_ns - start_ns)
+    return {
+        'version': METADATA_VERSION,
+        'storage_identifier': STORAGE_IDENTIFIER,
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start_ns},
+        'message_count': count,
+        'topics_with_message_count': [{
+            'topic_metadata': {
+                'name': t['name'],
+                'type': t['type'],
+                'serialization_format': t.get('serialization_format', SERIALIZATION_FORMAT),
+                'offered_qos_profiles': [qos_to_dict(q) for q in t['offered_qos_profiles']],
+                'type_description_hash': t['type_description_hash'],
+            },
+            'message_count': t['message_count'],
+        } for t in topics],
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [file_name],
+        'files': [{
+            'path': file_name,
+            'starting_time': {'nanoseconds_since_epoch': start_ns},
+            'duration': {'nanoseconds': duration},
+            'message_count': count,
+        }],
+        'custom_data': None,
+        'ros_distro': os.environ.get('ROS_DISTRO') or ROS_DISTRO,
+    }
+
+
+def write_metadata_file(bag_path, metadata):
+    """
+    Write ``metadata.yaml`` of `bag_path` atomically (temporary file, fsync, rename).
+
+    Raises
+    ------
+    OSError
+        With the path and the reason; an existing ``metadata.yaml`` is left as it was.
+
+    """
+    path = os.path.join(bag_path, METADATA_FILE)
+    tmp = os.path.join(bag_path, '.' + METADATA_FILE + '.tmp')
+    text = dump_yaml({'rosbag2_bagfile_information': metadata})
+    try:
+        with open(tmp, 'w') as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+        fsync_directory(bag_path)
+    except OSError as error:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise OSError(error.errno, f'cannot write {path}: {error.strerror}') from error
+
+
+def fsync_directory(path):
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
