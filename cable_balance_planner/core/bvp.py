@@ -4,8 +4,9 @@ The two-point boundary value problem of optimal balancing and its solution, eqs.
 Pipeline, in order: `minimum_jerk` and `initial_guess` (a motion, torques by inverse
 dynamics, co-states through the inverse control law, the best counterweights for that
 motion), `boundary_conditions` and `bc_jacobian` (eqs. 29, 37), `solve_fixed_set` (one
-``scipy.integrate.solve_bvp`` run with some counterweights free and the others held), and
-`solve_balancing` (the active set over 0 <= mc_i <= mc_max with a KKT check from mu(tf)).
+``scipy.integrate.solve_bvp`` run with some counterweights free and the others held),
+`active_set` (0 <= mc_i <= mc_max with a KKT check from mu(tf)), and `solve_balancing`
+(the attempts: from the guess, `descend_masses`, continuations in the motion time).
 
 Failures are reported as a status word and a message, never raised.
 """
@@ -98,6 +99,11 @@ class BVPSolution:
     free: np.ndarray       # (n,) bool, True where mc_i was a BVP parameter
     iterations: int
     nodes: int
+
+
+def budget_message(options, detail=''):
+    """Return the message of a solve that ran out of its time budget."""
+    return f'no convergence within the time budget of {options.time_budget:g} s{detail}'
 
 
 class _BudgetExceeded(Exception):
@@ -305,8 +311,7 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
                             bc_tol=options.bc_tol,
                             max_nodes=max_nodes or options.max_nodes)
     except _BudgetExceeded:
-        return BVPSolution('time_budget', f'no convergence within the time budget of '
-                           f'{options.time_budget:g} s', None, mc, free, 0, 0)
+        return BVPSolution('time_budget', budget_message(options), None, mc, free, 0, 0)
     mc_out = full_mc(sol.p if k else None)
     sol.y, sol.yp = S_col * sol.y, S_col * sol.yp
     # the spline of the scaled solution, scaled back (PPoly stores c as (4, m - 1, n) for
@@ -389,11 +394,11 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
     Solve the optimal-control problem in fixed or balanced mode, robustly.
 
     The first attempt starts from `initial_guess` at `final_time` with a mesh of at most
-    `ATTEMPT_NODES` nodes. If it fails, continuations in the motion time follow: the
-    problem is solved for a shorter (or longer) motion, whose solution, stretched by
-    `rescale_time`, starts the next step of the `CONTINUATION_LADDERS` towards `final_time`.
-    A last direct attempt may use the full ``options.max_nodes``. All of it stops at the
-    time budget.
+    `ATTEMPT_NODES` nodes. If it fails, in balanced mode `descend_masses` follows, then
+    continuations in the motion time: the problem is solved for a shorter (or longer)
+    motion, whose solution, stretched by `rescale_time`, starts the next step of the
+    `CONTINUATION_LADDERS` towards `final_time`. A last direct attempt may use the full
+    ``options.max_nodes``. All of it stops at the time budget.
 
     Parameters
     ----------
@@ -467,8 +472,7 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
             break
     if time.perf_counter() > deadline and first.status != 'time_budget':
         first.status = 'time_budget'
-        first.message = (f'no convergence within the time budget of {options.time_budget:g} '
-                         f's (first attempt: {first.message})')
+        first.message = budget_message(options, f' (first attempt: {first.message})')
     first.iterations = iterations
     return first
 
@@ -525,8 +529,8 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
     # the first fixed-mode solve may need the continuations of solve_balancing itself
     remaining = deadline - time.perf_counter()
     if remaining <= 0.0:
-        return BVPSolution('time_budget', f'no convergence within the time budget of '
-                           f'{options.time_budget:g} s', None, mc0, np.zeros(n, bool), 0, 0)
+        return BVPSolution('time_budget', budget_message(options), None, mc0,
+                           np.zeros(n, bool), 0, 0)
     first = solve_balancing(system, model, start, goal, final_time,
                             replace(coarse, time_budget=remaining), mc_fixed=mc0)
     if first.status != 'success':
