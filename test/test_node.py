@@ -297,8 +297,14 @@ def test_shutdown_while_solving(context):
     finally:
         c.destroy()
         node.stop(signal.SIGKILL)
-    assert rc == 0, node.output()
-    assert 'Traceback' not in node.output(), node.output()
+    output = node.output()
+    assert rc == 0, output
+    assert 'Traceback' not in output, output
+    # every request still got its status: planned, or refused because of the shutdown
+    for request_id in (1, 2, 3):
+        assert (f'request {request_id} (plan_request): planned' in output
+                or f'request {request_id} (plan_request): not planned: the node shut down'
+                in output), output
 
 
 @pytest.mark.parametrize('args, match', [

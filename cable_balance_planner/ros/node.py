@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import functools
 import os
 import queue
+import signal
 import sys
 import threading
 import time
@@ -49,9 +50,10 @@ from nav_msgs.msg import Path
 import numpy as np
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -78,6 +80,8 @@ OUTPUTS = {'pulley_trajectory': JointTrajectory, 'cable_trajectory': JointTrajec
 # Seconds that shutdown waits for the plan in progress, while it can still be published
 # and after a signal (when it cannot).
 SHUTDOWN_TIMEOUT = 30.0
+# Seconds between two looks of the spin loop at the stop event (SIGINT, SIGTERM).
+SPIN_PERIOD = 0.1
 SHUTDOWN_ABANDON = 2.0
 
 
@@ -322,7 +326,7 @@ class PlannerNode(Node):
 
     def _publish_status(self, request, level, message, values=None, header=None):
         if not rclpy.ok(context=self.context):
-            return                  # after SIGINT/SIGTERM: nothing can be published
+            return                  # the context is gone: nothing can be published
         if header is None:
             header = Header(stamp=self._stamp(self._config.params['stamp_policy']),
                             frame_id=self._config.params['frame_id'])
@@ -373,11 +377,11 @@ class PlannerNode(Node):
         """
         Stop the worker and close the recording.
 
-        While the context is still valid (a programmatic shutdown), the waiting requests
-        get an ERROR status and the plan in progress is finished and published. After
-        SIGINT or SIGTERM rclpy has already shut the context down: nothing can be
-        published any more, so the waiting requests are dropped silently and the plan in
-        progress is waited for only briefly.
+        While the context is still valid (SIGINT, SIGTERM, or a call from code), the
+        waiting requests get an ERROR status and the plan in progress is finished and
+        published. If the context was shut down from outside, nothing can be published
+        any more: the waiting requests are dropped and the plan in progress is waited for
+        only briefly.
         """
         alive = rclpy.ok(context=self.context)
         while True:
@@ -419,19 +423,27 @@ def main(args=None):
     """
     if not os.environ.get('AMENT_PREFIX_PATH'):
         os.environ['AMENT_PREFIX_PATH'] = sys.prefix
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM only set an event that the spin loop polls: rclpy's own handlers
+    # were seen to leave the executor waiting in rcl_wait now and then, so that the node
+    # never exited. The context stays valid until the node has shut down, so waiting
+    # requests still get their status.
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node, code = None, 0
     try:
         node = PlannerNode()
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as error:
         print(f'{NODE_NAME}: error: invalid parameters: {error}', file=sys.stderr)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     try:
         if node is not None:
-            rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=SPIN_PERIOD)
+    except ExternalShutdownException:
         pass
     finally:
         if node is not None:
