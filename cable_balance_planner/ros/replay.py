@@ -552,10 +552,7 @@ def main(argv=None):
             requests = collect_requests(contents, messages)
             return replan(requests, config, start, args.rtol, args.atol)
         return play(contents, messages, args)
-    except (BagError, ValueError, LookupError) as error:
-        print(f'cable-balance-replay: error: {error}', file=sys.stderr)
-        return 2
-    except OSError as error:
+    except (BagError, ValueError, LookupError, OSError) as error:
         print(f'cable-balance-replay: error: {error}', file=sys.stderr)
         return 2
 
