@@ -102,13 +102,37 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     system, model = CanonicalSystem(robot), RobotModel(robot)
     result = _solve(system, model, start, goal, final_time, mode, mc, options)
     if compare and result.success:
-        if mode == 'fixed' and not np.any(result.counterweights):
-            result.objective_unbalanced = result.objective
-        else:
-            reference = _solve(system, model, start, goal, final_time, 'fixed',
-                               np.zeros(robot.n_cables), options)
-            result.objective_unbalanced = reference.objective
+        compare_unbalanced(result, options)
     return result
+
+
+def compare_unbalanced(result, options):
+    """
+    Set ``result.objective_unbalanced``: J of the same task with all counterweights zero.
+
+    Parameters
+    ----------
+    result : PlanResult
+        A successful plan.
+    options : SolverOptions
+        Options of the reference solve.
+
+    Returns
+    -------
+    PlanResult
+        The unbalanced plan (`result` itself if it is one); ``objective_unbalanced`` is left
+        as it was if that plan failed.
+
+    """
+    if result.mode == 'fixed' and not np.any(result.counterweights):
+        result.objective_unbalanced = result.objective
+        return result
+    robot = result.robot
+    reference = _solve(result._system, RobotModel(robot), result.start, result.goal,
+                       result.final_time, 'fixed', np.zeros(robot.n_cables), options)
+    if reference.success:
+        result.objective_unbalanced = reference.objective
+    return reference
 
 
 def _solve(system, model, start, goal, final_time, mode, mc, options):

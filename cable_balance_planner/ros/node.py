@@ -61,7 +61,7 @@ from visualization_msgs.msg import MarkerArray
 from . import messages
 from .params import declare_parameters, ParameterGuard
 from ..core.config import NODE_NAME
-from ..core.planner import plan
+from ..core.planner import compare_unbalanced, plan
 
 # Outputs: latched, so that a subscriber that joins after a plan still gets it.
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -301,15 +301,9 @@ class PlannerNode(Node):
     def _compare(self, result, config, notes):
         """Set result.objective_unbalanced; return the time it took, ms."""
         t0 = time.perf_counter()
-        if result.mode == 'fixed' and not np.any(result.counterweights):
-            result.objective_unbalanced = result.objective
-        else:
-            reference = plan(result.start, result.goal, result.final_time, mode='fixed',
-                             robot=config.robot, compare=False, **config.options.__dict__)
-            if reference.success:
-                result.objective_unbalanced = reference.objective
-            else:
-                notes.append(f'the unbalanced comparison failed ({reference.status})')
+        reference = compare_unbalanced(result, config.options)
+        if not reference.success:
+            notes.append(f'the unbalanced comparison failed ({reference.status})')
         return (time.perf_counter() - t0) * 1e3
 
     def _publish_plan(self, header, result, trajectory, fields):
