@@ -14,7 +14,11 @@ cable_balance_planner:
       damping: 0.01           # c, N m s
       gravity: 9.81           # g, m/s^2
       counterweight_max: .inf # mc_max, kg: upper bound of each counterweight (0 <= mc <= mc_max)
-      min_tension: 0.0        # N: smallest admissible cable tension
+      # Physical limits, kept along the whole motion (-.inf / .inf switch one off):
+      min_tension: 0.0        # T_min, N: cables only pull
+      max_tension: .inf       # T_max, N: the cables' rated load
+      max_torque: .inf        # tau_max, N m: motor saturation, one value or one per pulley
+      min_height: 0.0         # z_min, m: the floor
     solver:
       tol: 1.0e-4             # solve_bvp relative collocation residual
       bc_tol: 1.0e-8          # solve_bvp boundary residual

@@ -37,7 +37,14 @@ ROBOT_PARAMETERS = {
     'robot.gravity': ('gravity', 9.81, 'g, gravitational acceleration, m/s^2'),
     'robot.counterweight_max': ('counterweight_max', math.inf,
                                 'mc_max, upper bound of each counterweight, kg (.inf: none)'),
-    'robot.min_tension': ('min_tension', 0.0, 'smallest admissible cable tension, N'),
+    'robot.min_tension': ('min_tension', 0.0, 'T_min, smallest admissible cable tension, N '
+                                              '(-.inf: none)'),
+    'robot.max_tension': ('max_tension', math.inf, "T_max, the cables' rated load, N "
+                                                   '(.inf: none)'),
+    'robot.max_torque': ('max_torque', math.inf, 'tau_max, motor saturation, N m: one value '
+                                                 'or one per cable (.inf: none)'),
+    'robot.min_height': ('min_height', 0.0, 'z_min, the floor: start, goal and motion keep '
+                                            'z >= z_min, m (-.inf: none)'),
 }
 # Solver parameters: name -> (SolverOptions field, default, description).
 _SOLVER_DOCS = {
@@ -118,8 +125,8 @@ def robot_from_params(params):
             raise ValueError('robot.anchors must hold 3 n numbers (x, y, z of each anchor, '
                              f'n >= 3), got {anchors.size}')
         anchors = anchors.reshape(-1, 3)
-    fields = {field: _number(values, k) for k, (field, _, _) in ROBOT_PARAMETERS.items()
-              if field}
+    fields = {field: (_numbers(values, k) if field == 'max_torque' else _number(values, k))
+              for k, (field, _, _) in ROBOT_PARAMETERS.items() if field}
     try:
         return RobotParameters(anchors=anchors, **fields)
     except ValueError as error:
@@ -185,6 +192,16 @@ def _number(values, key):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f'{key} must be a number, got {value!r}')
     return float(value)
+
+
+def _numbers(values, key):
+    """Return one number, or a list of numbers, as floats."""
+    value = values[key]
+    if isinstance(value, (list, tuple)):
+        if len(value) == 1:
+            return _number({key: value[0]}, key)
+        return [_number({key: v}, key) for v in value]
+    return _number(values, key)
 
 
 def _one_line(error):

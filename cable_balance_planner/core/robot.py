@@ -6,7 +6,7 @@ model, the solver, the CLI and the node share. `from_params` builds it from the 
 ``ros__parameters`` mapping of ``config/robot.yaml``; `paper_robot` is the paper's robot.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 
 import numpy as np
@@ -82,7 +82,16 @@ class RobotParameters:
     counterweight_max : float
         Upper bound mc_max of each counterweight, kg (``inf``: unbounded). The lower bound is 0.
     min_tension : float
-        Smallest admissible cable tension, N (a cable can only pull).
+        Smallest admissible cable tension T_min, N (a cable can only pull; ``-inf``: no
+        limit).
+    max_tension : float
+        Largest admissible cable tension T_max, N: the cables' rated load (``inf``: none).
+    max_torque : float or tuple of float
+        Motor saturation tau_max, N m: one value for every pulley or one per cable
+        (``inf``: none). Stored as a tuple of n values.
+    min_height : float
+        The floor z_min, m: start, goal and the whole motion keep z >= min_height
+        (``-inf``: no floor).
 
     """
 
@@ -94,6 +103,9 @@ class RobotParameters:
     gravity: float = 9.81
     counterweight_max: float = math.inf
     min_tension: float = 0.0
+    max_tension: float = math.inf
+    max_torque: object = math.inf
+    min_height: float = 0.0
 
     def __post_init__(self):
         try:
@@ -117,12 +129,52 @@ class RobotParameters:
         if math.isnan(mc_max) or mc_max < 0.0:
             raise ValueError(f'counterweight_max must be >= 0 (inf: unbounded), got {mc_max}')
         object.__setattr__(self, 'counterweight_max', mc_max)
-        min_tension = float(self.min_tension)
-        if not math.isfinite(min_tension):
-            raise ValueError(f'min_tension must be finite, got {min_tension}')
-        object.__setattr__(self, 'min_tension', min_tension)
+        self._check_limits(anchors)
         if len(_hull_2d(anchors[:, :2])) < 3:
             raise ValueError('anchors must not be collinear seen from above')
+
+    def _check_limits(self, anchors):
+        """Validate and normalise min_tension, max_tension, max_torque and min_height."""
+        n = anchors.shape[0]
+        low, high = float(self.min_tension), float(self.max_tension)
+        if math.isnan(low) or low == math.inf:
+            raise ValueError(f'min_tension must be a number of N or -inf, got {low}')
+        if math.isnan(high) or high <= low:
+            raise ValueError(f'max_tension must be > min_tension ({low:g} N) or inf, '
+                             f'got {high}')
+        try:
+            tau_max = np.broadcast_to(np.array(self.max_torque, dtype=float), (n,))
+        except (TypeError, ValueError):
+            raise ValueError(f'max_torque must be one number or {n} numbers (N m), got '
+                             f'{self.max_torque!r}') from None
+        if np.any(np.isnan(tau_max)) or np.any(tau_max <= 0.0):
+            raise ValueError(f'max_torque must be > 0 N m (inf: none), got '
+                             f'{np.asarray(self.max_torque).tolist()}')
+        floor = float(self.min_height)
+        z_top = float(np.min(anchors[:, 2]))
+        if math.isnan(floor) or floor >= z_top - WORKSPACE_MARGIN:
+            raise ValueError(f'min_height must be below the lowest anchor height {z_top:g} m '
+                             f'(-inf: no floor), got {floor}')
+        object.__setattr__(self, 'min_tension', low)
+        object.__setattr__(self, 'max_tension', high)
+        object.__setattr__(self, 'max_torque', tuple(float(v) for v in tau_max))
+        object.__setattr__(self, 'min_height', floor)
+
+    @property
+    def tau_max(self):
+        """Motor saturation of each pulley, ndarray shape (n,), N m."""
+        return np.array(self.max_torque)
+
+    @property
+    def has_limits(self):
+        """Whether any tension, torque or floor limit is finite."""
+        return bool(math.isfinite(self.min_tension) or math.isfinite(self.max_tension)
+                    or np.any(np.isfinite(self.tau_max)) or math.isfinite(self.min_height))
+
+    def without_limits(self):
+        """Return the same robot with every tension, torque and floor limit switched off."""
+        return replace(self, min_tension=-math.inf, max_tension=math.inf,
+                       max_torque=math.inf, min_height=-math.inf)
 
     @property
     def n_cables(self):
@@ -144,7 +196,8 @@ class RobotParameters:
         Return X as a float array if it is a reachable end-effector position.
 
         A reachable point lies strictly inside the anchors' horizontal convex hull, strictly
-        below the lowest anchor, and has a well-conditioned Jacobian J (eq. 3).
+        below the lowest anchor, not below the floor ``min_height``, and has a
+        well-conditioned Jacobian J (eq. 3).
 
         Raises
         ------
@@ -165,6 +218,10 @@ class RobotParameters:
             raise ValueError(
                 f'{name} {_fmt(X)} is outside the workspace: z = {X[2]:g} m must be below '
                 f'the lowest anchor height {z_top:g} m')
+        if X[2] < self.min_height:
+            raise ValueError(
+                f'{name} {_fmt(X)} is outside the workspace: z = {X[2]:g} m is below the '
+                f'floor min_height = {self.min_height:g} m')
         hull = _hull_2d(self.P[:, :2])
         edges = np.roll(hull, -1, axis=0) - hull
         outward = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
