@@ -35,6 +35,8 @@
   <test_depend>python3-pytest</test_depend>
   <!-- the figures (extra 'plot'); test_plots.py skips its drawing tests without it -->
   <test_depend>python3-matplotlib</test_depend>
+  <!-- pymcap-cli (the `doctor` check of a recorded bag) has no rosdep key: it comes from
+       PyPI with setup.py's extra 'test'; the test skips without it -->
 
   <export>
     <build_type>ament_python</build_type>

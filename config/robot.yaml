@@ -43,3 +43,5 @@ cable_balance_planner:
     stamp_policy: plan_time   # plan_time: stamp = publication time; zero: stamp 0 = start on receipt
     compare: true             # also plan unbalanced for objective_unbalanced / reduction_percent
     queue_size: 10            # requests waiting while a plan is solved; more get an ERROR status
+    max_final_time: 60.0      # s: a request with a longer tf gets an ERROR status at once
+    max_samples: 100000       # points of one plan (tf x sample_rate + 1); more: ERROR at once

@@ -84,7 +84,8 @@ def compile_functions(functions, name):
 def _build(compiler, source, library):
     """Compile `source` into `library` atomically (safe against concurrent builders)."""
     os.makedirs(os.path.dirname(library), exist_ok=True)
-    _LOG.info('compiling the model to %s (once)', library)
+    _LOG.info('compiling the model to %s (once per number of cables; this takes 5-20 s)',
+              library)
     with tempfile.TemporaryDirectory(dir=os.path.dirname(library)) as tmp:
         c_file = os.path.join(tmp, 'model.c')
         with open(c_file, 'w') as stream:

@@ -81,6 +81,8 @@ TASK_PARAMETERS = {
     'compare': (True, 'also plan the task unbalanced for objective_unbalanced and '
                       'reduction_percent (published in plan_status, after the trajectories)'),
     'queue_size': (10, 'requests that may wait while a plan is solved; more get an ERROR'),
+    'max_final_time': (60.0, 'largest tf a request may ask for, s; a longer one gets an ERROR'),
+    'max_samples': (100000, 'largest number of points of one plan (tf x sample_rate + 1)'),
 }
 ALL_PARAMETERS = {**{k: v[1:] for k, v in ROBOT_PARAMETERS.items()},
                   **{k: v[1:] for k, v in SOLVER_PARAMETERS.items()}, **TASK_PARAMETERS}

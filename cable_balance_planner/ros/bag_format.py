@@ -9,10 +9,14 @@ and rosbag2_cpp ``local_message_definition_source.cpp``; `recorder` writes with 
 import json
 import os
 import re
+import struct
 import sys
+import zlib
 
 from mcap.writer import CompressionType, LIBRARY_IDENTIFIER
 import yaml
+
+from ..core.config import NODE_NAME
 
 METADATA_VERSION = 9
 STORAGE_IDENTIFIER = 'mcap'
@@ -24,6 +28,12 @@ METADATA_FILE = 'metadata.yaml'
 NO_START_TIME = 2 ** 63 - 1
 DEFINITION_SEPARATOR = '=' * 80
 LIBRARY = f'cable_balance_planner; {LIBRARY_IDENTIFIER}'
+
+#: MCAP Metadata record of the parameters a node ran with: one key, a parameters file text
+PARAMETERS_RECORD = 'cable_balance_planner.parameters'
+PARAMETERS_KEY = 'yaml'
+#: MCAP Metadata record of rosbag2's BagMetadata (one, written when the bag is closed)
+ROSBAG2_RECORD = 'rosbag2'
 
 COMPRESSION = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD,
                'lz4': CompressionType.LZ4}
@@ -307,3 +317,118 @@ def fsync_directory(path):
         pass
     finally:
         os.close(fd)
+
+
+# --- parameters record ---------------------------------------------------------------------
+
+def parameters_yaml(values, node_name=NODE_NAME):
+    r"""
+    Return a ROS 2 parameters file text holding flat parameter values, nested by their dots.
+
+    Parameters
+    ----------
+    values : dict
+        Flat name -> plain value (``robot.mass`` -> 3.0), e.g. every parameter of a node.
+    node_name : str
+        The node of the file's one section.
+
+    Returns
+    -------
+    str
+        ``node_name:\n  ros__parameters:\n    robot:\n      mass: 3.0 ...``, in the order
+        of `values`; infinities as ``.inf``; readable by ``core.config.load_config`` and by
+        ``--params-file``.
+
+    """
+    nested = {}
+    for name, value in values.items():
+        *groups, key = name.split('.')
+        level = nested
+        for group in groups:
+            level = level.setdefault(group, {})
+        level[key] = list(value) if isinstance(value, (list, tuple)) else value
+    return yaml.safe_dump({node_name: {'ros__parameters': nested}}, sort_keys=False,
+                          default_flow_style=False, width=1 << 16)
+
+
+# --- MCAP summary fix-up -------------------------------------------------------------------
+
+_FOOTER = struct.Struct('<BQQQI')         # opcode, length, summary_start, offset_start, crc
+_SUMMARY_OFFSET = struct.Struct('<BQBQQ')  # opcode, length, group opcode, start, length
+_OPCODE_FOOTER, _OPCODE_SUMMARY_OFFSET = 0x02, 0x0E
+
+
+def drop_empty_summary_groups(tail, tail_start):
+    """
+    Remove the SummaryOffset records of empty groups from the end of a finished MCAP file.
+
+    The ``mcap`` writer writes a SummaryOffset for every index kind it was asked for, also
+    when the group is empty (an AttachmentIndex group in a file without attachments, a
+    ChunkIndex group in a file without messages); the MCAP specification wants a
+    SummaryOffset to point at a group, and ``pymcap-cli doctor`` reports an error. The
+    footer's summary CRC is recomputed.
+
+    Parameters
+    ----------
+    tail : bytes
+        The file from at least the summary start to its end (footer and magic included).
+    tail_start : int
+        The file offset of ``tail[0]``.
+
+    Returns
+    -------
+    bytes
+        The new tail (the same object if nothing changed).
+
+    """
+    footer_at = len(tail) - len(MCAP_MAGIC) - _FOOTER.size
+    if footer_at < 0 or tail[len(tail) - len(MCAP_MAGIC):] != MCAP_MAGIC:
+        raise ValueError('not the end of an MCAP file')
+    opcode, _, summary_start, offset_start, crc = _FOOTER.unpack_from(tail, footer_at)
+    if opcode != _OPCODE_FOOTER:
+        raise ValueError('no MCAP footer at the end of the file')
+    if summary_start == 0 or offset_start == 0:
+        return tail
+    if summary_start < tail_start:
+        raise ValueError('the tail does not hold the whole summary')
+    first = offset_start - tail_start
+    kept, dropped = bytearray(), 0
+    for at in range(first, footer_at, _SUMMARY_OFFSET.size):
+        record = tail[at:at + _SUMMARY_OFFSET.size]
+        fields = _SUMMARY_OFFSET.unpack(record)
+        if fields[0] != _OPCODE_SUMMARY_OFFSET:
+            raise ValueError('unexpected record among the summary offsets')
+        if fields[4] == 0:
+            dropped += 1
+        else:
+            kept += record
+    if not dropped:
+        return tail
+    if not kept:
+        offset_start = 0
+    summary = bytes(tail[summary_start - tail_start:first]) + bytes(kept)
+    if crc:
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack('<BQQQ', _OPCODE_FOOTER, 20, summary_start,
+                                     offset_start), crc)
+    return (bytes(tail[:first]) + bytes(kept)
+            + _FOOTER.pack(_OPCODE_FOOTER, 20, summary_start, offset_start, crc) + MCAP_MAGIC)
+
+
+def fix_summary_file(path):
+    """Apply `drop_empty_summary_groups` to a finished MCAP file in place (not fsynced)."""
+    with open(path, 'r+b') as stream:
+        stream.seek(0, os.SEEK_END)
+        size = stream.tell()
+        stream.seek(max(0, size - len(MCAP_MAGIC) - _FOOTER.size))
+        end = stream.read()
+        summary_start = _FOOTER.unpack_from(end, 0)[2] if len(end) >= _FOOTER.size else 0
+        if summary_start == 0:
+            return
+        stream.seek(summary_start)
+        tail = stream.read()
+        fixed = drop_empty_summary_groups(tail, summary_start)
+        if fixed is not tail:
+            stream.seek(summary_start)
+            stream.write(fixed)
+            stream.truncate()

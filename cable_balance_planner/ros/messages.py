@@ -26,6 +26,7 @@ time, raising ValueError with a message that says what is wrong.
 
 import json
 import math
+import re
 
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -48,6 +49,28 @@ STATUS_NAME = 'cable_balance_planner: plan'
 COUNTERWEIGHT_LABEL = 'cable'
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR}
+
+
+# Control characters (C0, DEL, C1) and the Unicode line and paragraph separators.
+_CONTROL = re.compile('[\x00-\x1f\x7f-\x9f\u2028\u2029]')
+_ESCAPES = {'\n': '\\n', '\r': '\\r', '\t': '\\t'}
+
+
+def escape(text):
+    r"""
+    Return `text` with its control characters written as escapes, so it stays one line.
+
+    Newline, carriage return and tab become ``\n``, ``\r``, ``\t``; other control
+    characters ``\xNN`` (``\u2028``, ``\u2029`` for the Unicode line separators).
+    Strings taken from messages (frame ids, joint names) go through it before they reach
+    a log line or a status.
+    """
+    def replace(match):
+        char = match.group()
+        code = ord(char)
+        return _ESCAPES.get(char) or (f'\\x{code:02x}' if code < 0x100 else f'\\u{code:04x}')
+
+    return _CONTROL.sub(replace, str(text))
 
 
 def joint_names(prefix, n):

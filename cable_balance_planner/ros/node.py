@@ -1,40 +1,45 @@
 """
-The planner node ``cable_balance_planner`` (executable ``planner_node``).
+The planner node ``cable_balance_planner`` (executable ``planner_node``); see doc/node.md.
 
-Interface (DESIGN.md): requests on ``~/goal_pose`` (PoseStamped: from the current start to
-this position in ``final_time`` s) and ``~/plan_request`` (MultiDOFJointTrajectory: start and
-goal); outputs ``~/pulley_trajectory``, ``~/cable_trajectory``,
-``~/end_effector_trajectory``, ``~/end_effector_path``, ``~/counterweights``, ``~/markers``
-and ``~/plan_status``, all reliable and transient-local (latched, depth 1).
+Interface: requests on ``~/goal_pose`` (PoseStamped: from the current start to this
+position in ``final_time`` s) and ``~/plan_request`` (MultiDOFJointTrajectory: start and
+goal), both reliable with KEEP_ALL history, so that a burst is not cut by the reader's
+queue; outputs ``~/pulley_trajectory``, ``~/cable_trajectory``,
+``~/end_effector_trajectory``, ``~/end_effector_path``, ``~/counterweights`` and
+``~/markers`` (reliable, transient local, depth 1: the last plan) and ``~/plan_status``
+(reliable, transient local, depth `STATUS_DEPTH`, so that a burst of statuses reaches a
+reader with a deep enough queue).
 
-Queue policy: the subscription callbacks (executor thread) only number a request, record it
-and put it on a FIFO queue; one worker thread solves the requests one at a time in the order
-they arrived, so the node keeps servicing DDS (parameters, new requests) while it solves.
-Up to ``queue_size`` requests may wait behind the one being solved; a request arriving when
-the queue is full is not queued and gets an ERROR status at once. Every request gets
-exactly one ``~/plan_status``; its ``request_id`` counts the requests the node received
-(1, 2, ...; both topics together). At shutdown the waiting requests are dropped with an
-ERROR status, and the plan being solved is finished, if the node can still publish (see
-`PlannerNode.shutdown`).
+Queue policy: the subscription callbacks (executor thread) number a request, hand it to the
+recording, parse it and check it against ``max_final_time`` and ``max_samples``, and put it
+on a FIFO queue; one worker thread solves the requests one at a time in the order they
+arrived. A malformed request, one beyond the limits, and one arriving while ``queue_size``
+requests are waiting get an ERROR status at once. Every request gets exactly one
+``~/plan_status``; its ``request_id`` counts the requests the node received (1, 2, ...; both
+topics together).
 
-Per request, the worker: parses it (a goal_pose starts at the end of the last published
-plan, initially ``start_position``); plans it with the current parameters; rejects it if
-it failed or, with ``reject_slack_plans``, if a cable tension falls below
-``robot.min_tension``; samples it at ``sample_rate``; publishes the six plan outputs with
-one header; then, with ``compare``, plans the same task unbalanced for
-``objective_unbalanced``; and publishes ``~/plan_status`` last, with the same header. A
-rejected request publishes nothing but its ERROR status.
+Per request, the worker: plans it with the current parameters (a goal_pose starts at the end
+of the last published plan, initially ``start_position``); rejects it if it failed or, with
+``reject_slack_plans``, if a cable tension falls below ``robot.min_tension``; samples it at
+``sample_rate``; publishes the six plan outputs with one header; then, with ``compare``,
+plans the same task unbalanced for ``objective_unbalanced``; and submits ``~/plan_status``
+last, with the same header.
 
-Recording (parameter ``record``): a ``BagRecorder`` (module ``recorder``) gets every
-received request and every published message, and is closed at shutdown. A plan's outputs
-are flushed before its status is built, and the status is recorded and flushed before it
-is published, so a plan whose status a client has received survives a ``kill -9``. A
-recording failure (OSError) is logged and mentioned in that plan's status (a failure of
-the status's own flush in the next one); planning goes on.
+Recording (parameter ``record``): every received request and every published message goes to
+a `recording.RecordingThread`, which does all disk work off the executor and worker threads
+and publishes each status only after the status and everything before it is in the MCAP
+file (group commit). The bag starts with a ``cable_balance_planner.parameters`` Metadata
+record, written again after every accepted parameter change.
+
+Shutdown (SIGINT, SIGTERM; a second signal cuts the waits short): waiting requests get an
+ERROR status; the plan in progress is given `SHUTDOWN_GRACE` seconds, then answered with an
+ERROR status and abandoned; the recording is drained and closed. A failed close makes the
+exit code 1.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import functools
+import logging
 import os
 import queue
 import signal
@@ -49,6 +54,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 import numpy as np
 import rclpy
+from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -59,16 +65,25 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from . import messages
-from .params import declare_parameters, ParameterGuard
+from .bag_format import PARAMETERS_KEY, PARAMETERS_RECORD, parameters_yaml
+from .params import current_values, declare_parameters, ParameterGuard
+from .recording import open_recorder, RecordingHook, RecordingThread
 from ..core.config import NODE_NAME
 from ..core.planner import compare_unbalanced, plan
 
-# Outputs: latched, so that a subscriber that joins after a plan still gets it.
+# Plan outputs: latched, so that a subscriber that joins after a plan still gets it.
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# Inputs: reliable and volatile (an old latched request is not replayed at start-up).
-REQUEST_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+# ~/plan_status: latched too, and deep, so that a burst of statuses is not overwritten in
+# the writer's history before a reader has them.
+STATUS_DEPTH = 1000
+STATUS_QOS = QoSProfile(depth=STATUS_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Inputs: reliable and volatile (an old latched request is not replayed at start-up), and
+# KEEP_ALL: a reliable writer is held back rather than a request dropped.
+REQUEST_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_ALL,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 INPUTS = {'goal_pose': PoseStamped, 'plan_request': MultiDOFJointTrajectory}
@@ -77,96 +92,98 @@ OUTPUTS = {'pulley_trajectory': JointTrajectory, 'cable_trajectory': JointTrajec
            'end_effector_trajectory': MultiDOFJointTrajectory, 'end_effector_path': Path,
            'counterweights': Float64MultiArray, 'markers': MarkerArray,
            'plan_status': DiagnosticArray}
-# Seconds that shutdown waits for the plan in progress, while it can still be published
-# and after a signal (when it cannot).
-SHUTDOWN_TIMEOUT = 30.0
+# Seconds that shutdown gives the plan in progress before it answers it and leaves it.
+SHUTDOWN_GRACE = 3.0
+# Seconds that shutdown waits for the recording to reach the disk, and for readers to
+# acknowledge the last statuses.
+RECORDING_DRAIN = 10.0
+ACK_WAIT = 2.0
 # Seconds between two looks of the spin loop at the stop event (SIGINT, SIGTERM).
 SPIN_PERIOD = 0.1
-SHUTDOWN_ABANDON = 2.0
+
+
+@dataclass(frozen=True)
+class Task:
+    """
+    What a request asks for: waypoints and their times from the start.
+
+    ``waypoints[0]`` is None for a goal_pose request: the end of the last plan. Two points
+    today (one move); the structure holds K + 1.
+    """
+
+    waypoints: tuple
+    times: tuple
+
+    @property
+    def duration(self):
+        """Return the motion time of the whole task, s."""
+        return self.times[-1] - self.times[0]
 
 
 @dataclass
 class Request:
-    """A received request: its number, input topic name and message."""
+    """A received request: its number, input topic name, message and parsed task."""
 
     request_id: int
     topic: str
     msg: object
+    task: Task = None
+    answered: bool = field(default=False, repr=False)
 
 
-class RecordingHook:
+def parse_task(topic, msg, params):
     """
-    Guard a recorder: an OSError is logged and kept for the next plan_status, never raised.
+    Return the Task of a request message.
 
-    Parameters
-    ----------
-    recorder : BagRecorder or None
-        None: recording is off and every call does nothing.
-    logger : rclpy logger
-        Where failures are logged.
-
-    """
-
-    def __init__(self, recorder, logger):
-        """Wrap `recorder`; see the class docstring."""
-        self.recorder, self._logger = recorder, logger
-        self._errors, self._lock = [], threading.Lock()
-
-    def call(self, method, *args):
-        """Call ``recorder.method(*args)``; return False if it raised OSError."""
-        if self.recorder is None:
-            return True
-        try:
-            with self._lock:
-                getattr(self.recorder, method)(*args)
-        except OSError as error:
-            self.fail(f'recording {method} failed: {error}')
-            return False
-        return True
-
-    def fail(self, text):
-        """Log a recording failure and keep it for the next status."""
-        self._logger.error(text, throttle_duration_sec=5.0)
-        with self._lock:
-            self._errors.append(text)
-
-    def take_errors(self):
-        """Return the failures since the last call and forget them."""
-        with self._lock:
-            errors, self._errors = self._errors, []
-        return errors
-
-
-def open_recorder(record_dir, logger, factory=None):
-    """
-    Open the recording of this node run, or return None (logged) if that is impossible.
-
-    Parameters
-    ----------
-    record_dir : str
-        Parameter ``record_dir``.
-    logger : rclpy logger
-        Where a failure is logged.
-    factory : callable, optional
-        ``factory(record_dir, node_name)``; default ``recorder.BagRecorder``.
-
-    Returns
-    -------
-    BagRecorder or None
+    Raises
+    ------
+    ValueError
+        Saying what is wrong with the message.
 
     """
-    try:
-        if factory is None:
-            from .recorder import BagRecorder as factory
-        recorder = factory(record_dir, NODE_NAME)
-    except ImportError as error:
-        logger.error(f'recording is not available ({error}); planning without it')
-        return None
-    except OSError as error:
-        logger.error(f'cannot record to {record_dir}: {error}; planning without recording')
-        return None
-    logger.info(f'recording to {recorder.bag_path}')
-    return recorder
+    if topic == 'goal_pose':
+        return Task((None, messages.parse_goal_pose(msg, params['frame_id'])),
+                    (0.0, float(params['final_time'])))
+    start, goal, final_time = messages.parse_plan_request(msg, params['frame_id'])
+    return Task((start, goal), (0.0, final_time))
+
+
+def check_limits(task, params):
+    """
+    Refuse a task beyond ``max_final_time`` or ``max_samples`` (before any work on it).
+
+    Raises
+    ------
+    ValueError
+        Naming the limit, its parameter and the request's value.
+
+    """
+    tf, rate = task.duration, params['sample_rate']
+    if tf > params['max_final_time']:
+        raise ValueError(f'final time {tf:g} s exceeds max_final_time '
+                         f"{params['max_final_time']:g} s (parameter max_final_time)")
+    samples = max(2.0, round(tf * rate) + 1.0)
+    if samples > params['max_samples']:
+        raise ValueError(f'{samples:.0f} trajectory points (final time {tf:g} s x sample_rate '
+                         f"{rate:g} Hz) exceed max_samples {params['max_samples']} "
+                         '(parameter max_samples)')
+
+
+class _LogBridge(logging.Handler):
+    """Forward the core's ``logging`` records (model compilation) to the node's log."""
+
+    def __init__(self, logger):
+        super().__init__(logging.INFO)
+        self._logger = logger
+
+    def emit(self, record):
+        text = messages.escape(record.getMessage())
+        if record.levelno >= logging.ERROR:
+            self._logger.error(text)
+        elif record.levelno >= logging.WARNING:
+            self._logger.warning(text)
+        else:
+            self._logger.info(text)
 
 
 class PlannerNode(Node):
@@ -188,26 +205,47 @@ class PlannerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._config = declare_parameters(self)
         self._start = np.array(self._config.params['start_position'], dtype=float)
-        self._guard = ParameterGuard(self, self._on_config)
-        self._pubs = {name: self.create_publisher(kind, f'~/{name}', LATCHED_QOS)
-                      for name, kind in OUTPUTS.items()}
+        self._pubs = {name: self.create_publisher(
+            kind, f'~/{name}', STATUS_QOS if name == 'plan_status' else LATCHED_QOS)
+            for name, kind in OUTPUTS.items()}
         self._subs = {name: self.create_subscription(
             kind, f'~/{name}', functools.partial(self._on_request, name), REQUEST_QOS)
             for name, kind in INPUTS.items()}
+        self._bridge = _LogBridge(self.get_logger())
+        logging.getLogger('cable_balance_planner').addHandler(self._bridge)
+        logging.getLogger('cable_balance_planner').setLevel(logging.INFO)
+        self._recording, self._writer = self._open_recording(recorder_factory)
+        self._guard = ParameterGuard(self, self._on_config)
+        self._publish_lock = threading.RLock()
+        self._answer_lock = threading.Lock()
+        self._queue = queue.Queue()
+        self._received = 0
+        self._current = None            # the request the worker is solving
+        self._worker = threading.Thread(target=self._work, name='planner', daemon=True)
+        self._worker.start()
+
+    def _open_recording(self, factory):
+        """Return the RecordingHook and the RecordingThread (None when not recording)."""
         recorder = None
         if self._config.params['record']:
             recorder = open_recorder(self._config.params['record_dir'], self.get_logger(),
-                                     recorder_factory)
-        self._recording = RecordingHook(recorder, self.get_logger())
-        for topics, qos in ((self._subs, REQUEST_QOS), (self._pubs, LATCHED_QOS)):
+                                     factory)
+        hook = RecordingHook(recorder, self.get_logger())
+        if recorder is None:
+            return hook, None
+        for topics in (self._subs, self._pubs):
             for name, endpoint in topics.items():
-                kind = INPUTS.get(name) or OUTPUTS[name]
-                self._recording.call('add_topic', endpoint.topic_name, kind, qos)
-        self._publish_lock = threading.RLock()
-        self._queue = queue.Queue()
-        self._received = 0
-        self._worker = threading.Thread(target=self._work, name='planner', daemon=True)
-        self._worker.start()
+                qos = REQUEST_QOS if name in INPUTS else (
+                    STATUS_QOS if name == 'plan_status' else LATCHED_QOS)
+                hook.call('add_topic', endpoint.topic_name, INPUTS.get(name) or OUTPUTS[name],
+                          qos)
+        writer = RecordingThread(hook, self.get_logger())
+        self._record_parameters(writer)
+        return hook, writer
+
+    def _record_parameters(self, writer):
+        writer.add_metadata(PARAMETERS_RECORD,
+                            {PARAMETERS_KEY: parameters_yaml(current_values(self))})
 
     # Executor thread -------------------------------------------------------------------
 
@@ -215,16 +253,25 @@ class PlannerNode(Node):
         self._config = config
         if 'start_position' in names:
             self._start = np.array(config.params['start_position'], dtype=float)
+        if self._writer is not None:
+            self._record_parameters(self._writer)
         self.get_logger().info(f'parameters changed: {", ".join(sorted(names))}')
 
     def _on_request(self, name, msg):
         self._received += 1
         request = Request(self._received, name, msg)
-        self._recording.call('write', self._subs[name].topic_name, msg, self._now_ns())
-        limit = self._config.params['queue_size']
+        self._record(self._subs[name].topic_name, msg)
+        params = self._config.params
+        try:
+            request.task = parse_task(name, msg, params)
+            check_limits(request.task, params)
+        except ValueError as error:
+            self._answer(request, 'ERROR', f'bad request: {error}')
+            return
+        limit = params['queue_size']
         if self._queue.qsize() >= limit:
-            self._publish_status(request, 'ERROR', f'request dropped: {limit} requests are '
-                                 'already waiting (parameter queue_size)')
+            self._answer(request, 'ERROR', f'request dropped: queue full ({limit} requests '
+                         'are already waiting, parameter queue_size)')
             return
         self._queue.put(request)
 
@@ -236,16 +283,18 @@ class PlannerNode(Node):
             request = self._queue.get()
             if request is None:
                 return
+            self._current = request
             try:
                 self._serve(request)
             except Exception as error:  # keep serving; the status says why
                 self._internal_error(request, error)
+            self._current = None
 
     def _internal_error(self, request, error):
         self.get_logger().error(f'request {request.request_id}: internal error:\n'
                                 f'{traceback.format_exc()}')
         try:
-            self._publish_status(request, 'ERROR', f'internal error: {error!r}')
+            self._answer(request, 'ERROR', f'internal error: {error!r}')
         except Exception:  # nothing more to do for this request; the next one is served
             pass
 
@@ -263,24 +312,27 @@ class PlannerNode(Node):
     def _serve(self, request):
         config = self._config
         p = config.params
+        start, goal = request.task.waypoints
+        start = self._start if start is None else start
         try:
-            start, goal, final_time = self._parse(request, p['frame_id'], p['final_time'])
             counterweights = (p['counterweights'] or None) if p['mode'] == 'fixed' else None
-            result = plan(start, goal, final_time, mode=p['mode'],
+            result = plan(start, goal, request.task.duration, mode=p['mode'],
                           counterweights=counterweights, robot=config.robot, compare=False,
                           **config.options.__dict__)
         except ValueError as error:
-            self._publish_status(request, 'ERROR', f'bad request: {error}')
+            self._answer(request, 'ERROR', f'bad request: {error}')
             return
         values = messages.result_values(result)
         if not result.success:
-            self._publish_status(request, 'ERROR',
-                                 f'plan failed ({result.status}): {result.message}', values)
+            self._answer(request, 'ERROR', f'plan failed ({result.status}): {result.message}',
+                         values)
             return
         slack = messages.slack_report(result)
         if slack and p['reject_slack_plans']:
-            self._publish_status(request, 'ERROR', f'plan not published: {slack} '
-                                 '(parameter reject_slack_plans)', values)
+            self._answer(request, 'ERROR', f'plan not published: {slack} '
+                         '(parameter reject_slack_plans)', values)
+            return
+        if request.answered:            # given up at shutdown meanwhile
             return
         trajectory = result.sample_rate(p['sample_rate'])
         header = Header(stamp=self._stamp(p['stamp_policy']), frame_id=p['frame_id'])
@@ -290,13 +342,8 @@ class PlannerNode(Node):
         compare_ms = self._compare(result, config, notes) if p['compare'] else 0.0
         values = messages.result_values(result)
         values.update(compare_time_ms=compare_ms, samples=trajectory.t.size)
-        self._publish_status(request, 'WARN' if slack else 'OK',
-                             '; '.join([_describe(result)] + notes), values, header)
-
-    def _parse(self, request, frame_id, final_time):
-        if request.topic == 'goal_pose':
-            return self._start, messages.parse_goal_pose(request.msg, frame_id), final_time
-        return messages.parse_plan_request(request.msg, frame_id)
+        self._answer(request, 'WARN' if slack else 'OK',
+                     '; '.join([_describe(result)] + notes), values, header)
 
     def _compare(self, result, config, notes):
         """Set result.objective_unbalanced; return the time it took, ms."""
@@ -316,38 +363,49 @@ class PlannerNode(Node):
         self._publish('counterweights', messages.counterweights_array(result.counterweights))
         self._publish('markers', messages.plan_markers(header, result, trajectory))
 
-    # Both threads ----------------------------------------------------------------------
+    # All threads -----------------------------------------------------------------------
 
-    def _publish_status(self, request, level, message, values=None, header=None):
-        if not rclpy.ok(context=self.context):
-            return                  # the context is gone: nothing can be published
+    def _answer(self, request, level, message, values=None, header=None):
+        """
+        Give `request` its one status (later calls for it do nothing); return if it did.
+
+        With recording on, the status is built, recorded and published by the recording
+        thread once the bag holds it (`RecordingThread.submit_status`).
+        """
+        with self._answer_lock:
+            if request.answered:
+                return False
+            request.answered = True
         if header is None:
             header = Header(stamp=self._stamp(self._config.params['stamp_policy']),
                             frame_id=self._config.params['frame_id'])
-        # The plan's outputs reach the disk before the status is built, so that this status
-        # reports a failure of that flush; the status itself is recorded and flushed before
-        # it is published: a client that has the status can rely on both being on disk.
-        self._recording.call('flush')
-        errors = self._recording.take_errors()
-        if errors:
-            message += f'; recording failed: {errors[0]}'
-            if len(errors) > 1:
-                message += f' (and {len(errors) - 1} more)'
         values = {'request_id': request.request_id, 'request_topic': request.topic,
                   **(values or {})}
+        build = functools.partial(self._build_status, request, level,
+                                  messages.escape(message), values, header)
+        publish = functools.partial(self._publish, 'plan_status', record=False)
+        if self._writer is None:
+            publish(build([])[1])
+        else:
+            self._writer.submit_status(build, publish)
+        return True
+
+    def _build_status(self, request, level, message, values, header, errors):
+        """Return (topic, status, time) of a status, with the recording failures noted."""
+        if errors:
+            message += f'; recording failed: {messages.escape(errors[0])}'
+            if len(errors) > 1:
+                message += f' (and {len(errors) - 1} more)'
         if self._recording.recorder is not None:
-            values['recording'] = 'failed' if errors else self._recording.recorder.bag_path
+            values = {**values, 'recording': 'failed' if errors else
+                      self._recording.recorder.bag_path}
         # (an rclpy logging call site keeps one severity: two calls)
         if level == 'ERROR':
             self.get_logger().error(f'request {request.request_id} ({request.topic}): {message}')
         else:
             self.get_logger().info(f'request {request.request_id} ({request.topic}): {message}')
         status = messages.plan_status(header, level, message, values)
-        with self._publish_lock:
-            self._recording.call('write', self._pubs['plan_status'].topic_name, status,
-                                 self._now_ns())
-            self._recording.call('flush')
-            self._publish('plan_status', status, record=False)
+        return self._pubs['plan_status'].topic_name, status, self._now_ns()
 
     def _publish(self, name, msg, record=True):
         with self._publish_lock:
@@ -357,9 +415,12 @@ class PlannerNode(Node):
                 if rclpy.ok(context=self.context):
                     raise
                 return
-            if record:
-                self._recording.call('write', self._pubs[name].topic_name, msg,
-                                     self._now_ns())
+        if record:
+            self._record(self._pubs[name].topic_name, msg)
+
+    def _record(self, topic, msg):
+        if self._writer is not None:
+            self._writer.write(topic, msg, self._now_ns())
 
     def _stamp(self, policy):
         return Time() if policy == 'zero' else self.get_clock().now().to_msg()
@@ -367,29 +428,60 @@ class PlannerNode(Node):
     def _now_ns(self):
         return self.get_clock().now().nanoseconds
 
-    def shutdown(self, timeout=SHUTDOWN_TIMEOUT):
+    def shutdown(self, grace=SHUTDOWN_GRACE, hurry=None):
         """
-        Stop the worker and close the recording.
+        Answer every request, stop the worker and close the recording; return if it closed.
 
-        While the context is still valid (SIGINT, SIGTERM, or a call from code), the
-        waiting requests get an ERROR status and the plan in progress is finished and
-        published. If the context was shut down from outside, nothing can be published
-        any more: the waiting requests are dropped and the plan in progress is waited for
-        only briefly.
+        The waiting requests get an ERROR status; the plan in progress gets `grace` seconds
+        (less once `hurry`, a threading.Event, is set), then an ERROR status, and is left to
+        the daemon worker thread. The recording is then drained and closed.
+
+        Returns
+        -------
+        bool
+            False if the recording could not be completed (logged).
+
         """
-        alive = rclpy.ok(context=self.context)
         while True:
             try:
                 request = self._queue.get_nowait()
             except queue.Empty:
                 break
             if request is not None:
-                self._publish_status(request, 'ERROR', 'not planned: the node shut down')
+                self._answer(request, 'ERROR', 'not planned: the node shut down')
         self._queue.put(None)
-        self._worker.join(timeout if alive else min(timeout, SHUTDOWN_ABANDON))
-        if self._worker.is_alive() and alive:
-            self.get_logger().warning('the plan in progress did not finish before shutdown')
-        self._recording.call('close')
+        _wait(functools.partial(_join, self._worker), grace, hurry)
+        current = self._current
+        if self._worker.is_alive() and current is not None and self._answer(
+                current, 'ERROR', f'not finished: the node shut down while solving it '
+                f'(waited {grace:g} s)'):
+            self.get_logger().warning(f'request {current.request_id}: abandoned at shutdown')
+        ok = True
+        if self._writer is not None:
+            self._writer.stop_soon()
+            ok = _wait(self._writer.join, RECORDING_DRAIN, hurry)
+            if not ok:
+                self.get_logger().error('the recording did not reach the disk in '
+                                        f'{RECORDING_DRAIN:g} s; closing it as it is')
+        self._pubs['plan_status'].wait_for_all_acked(Duration(seconds=ACK_WAIT))
+        logging.getLogger('cable_balance_planner').removeHandler(self._bridge)
+        return self._recording.close() and ok
+
+
+def _join(thread, timeout):
+    thread.join(timeout)
+    return not thread.is_alive()
+
+
+def _wait(join, timeout, hurry=None):
+    """Call join(step) until it returns True, `timeout` passes or `hurry` is set."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if join(0.05):
+            return True
+        if hurry is not None and hurry.is_set():
+            break
+    return join(0.0)
 
 
 def _describe(result):
@@ -412,7 +504,8 @@ def main(args=None):
     Returns
     -------
     int
-        0 after a clean shutdown, 2 if the parameters given at start-up are invalid.
+        0 after a clean shutdown, 1 if the recording could not be completed, 2 if the
+        parameters given at start-up are invalid.
 
     """
     if not os.environ.get('AMENT_PREFIX_PATH'):
@@ -420,11 +513,19 @@ def main(args=None):
     # SIGINT and SIGTERM only set an event that the spin loop polls: rclpy's own handlers
     # were seen to leave the executor waiting in rcl_wait now and then, so that the node
     # never exited. The context stays valid until the node has shut down, so waiting
-    # requests still get their status.
-    stop = threading.Event()
+    # requests still get their status. A second signal cuts the shutdown waits short.
+    stop, hurry = threading.Event(), threading.Event()
+
+    def on_signal(*_):
+        (hurry if stop.is_set() else stop).set()
+
     for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        signal.signal(signum, on_signal)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:  # noqa: B902 - rclpy's RCLError: bad --ros-args, params file
+        print(f'{NODE_NAME}: error: {_first_line(error)}', file=sys.stderr)
+        return 2
     node, code = None, 0
     try:
         node = PlannerNode()
@@ -441,15 +542,22 @@ def main(args=None):
         pass
     finally:
         if node is not None:
-            node.shutdown()
+            if not node.shutdown(hurry=hurry):
+                code = code or 1
             node.destroy_node()
         rclpy.try_shutdown()
     return code
 
 
+def _first_line(error):
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return messages.escape(lines[0] if lines else repr(error))
+
+
 def main_entry():
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point (the installed scripts use ``node_main.main_entry``)."""
+    from .node_main import main_entry as entry
+    entry()
 
 
 if __name__ == '__main__':

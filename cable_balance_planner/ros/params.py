@@ -29,12 +29,14 @@ FLOAT_RANGES = {
     'final_time': (0.0, 3600.0),
     'sample_rate': (0.0, 10000.0),
     'solver.time_budget': (0.0, 600.0),
+    'max_final_time': (0.0, 1e6),
 }
 INTEGER_RANGES = {
     'solver.max_nodes': (10, 1_000_000),
     'solver.initial_nodes': (3, 100_000),
     'solver.max_active_set_iterations': (1, 100),
     'queue_size': (1, 10_000),
+    'max_samples': (2, 100_000_000),
 }
 # The recording is one bag per node run: chosen at start-up.
 READ_ONLY = ('record', 'record_dir')

@@ -17,16 +17,26 @@ rosbag2_cpp ``local_message_definition_source.cpp``), so that ``ros2 bag info``,
 - Messages serialized by ``rclpy.serialization.serialize_message``, log and publish time in
   nanoseconds; chunked, no compression (rosbag2's default), with message indexes, chunk
   indexes, Statistics and summary offsets when the file is closed;
-- a Metadata record named ``rosbag2`` whose ``serialized_metadata`` is the BagMetadata YAML.
+- a Metadata record named ``rosbag2`` whose ``serialized_metadata`` is the BagMetadata YAML,
+  written once, when the bag is closed (or repaired);
+- Metadata records written by the user of the recorder (`BagRecorder.add_metadata`), e.g. the
+  node's parameters (``cable_balance_planner.parameters``, key ``yaml``).
 
-Crash safety: nothing reaches the file between two `BagRecorder.flush` calls (the MCAP writer
-writes into memory); a flush closes the current chunk, appends the bytes, fsyncs, and
-atomically rewrites ``metadata.yaml``. A ``kill -9`` thus leaves a valid MCAP file without a
-summary that ends at the last flush, plus a ``metadata.yaml`` that describes it. A failed
-write (ENOSPC, EACCES, ...) truncates the file back to the last flushed byte, keeps the data
-in memory for the next flush and raises OSError, so flushed data is never corrupted.
-`rebuild_metadata` and `repair_bag` rebuild ``metadata.yaml`` (and, for the latter, the
-MCAP summary) from the file alone.
+The summary has no SummaryOffset for an empty group (`bag_format.drop_empty_summary_groups`),
+so ``pymcap-cli doctor`` finds no error in a closed bag.
+
+Crash safety: nothing reaches the file between two `BagRecorder.flush` (or `sync`) calls
+(the MCAP writer writes into memory); a flush closes the current chunk, appends the bytes and
+fsyncs; `flush` also atomically rewrites ``metadata.yaml`` (`sync` leaves that to a later
+`write_metadata`). A ``kill -9`` thus leaves a valid MCAP file without a summary that ends
+at the last flush, plus a ``metadata.yaml`` that describes the file as of its last rewrite.
+A failed write (ENOSPC, EACCES, ...) truncates the file back to the last flushed byte, keeps
+the data in memory for the next flush and raises OSError, so flushed data is never
+corrupted. The data kept in memory is bounded (``max_pending_bytes``): beyond it the
+recording stops (`RecordingStopped`): the unsaved data is dropped and counted, later writes
+are refused, and the file stays what the last good flush left (a bag without summary, read
+as after a crash). `rebuild_metadata` and `repair_bag` (module ``bag_reader``) rebuild
+``metadata.yaml`` (and, for the latter, the MCAP summary) from the file alone.
 """
 
 import datetime
@@ -36,10 +46,17 @@ import threading
 
 from mcap.writer import IndexType, Writer
 
-from .bag_format import bag_metadata, COMPRESSION, dump_yaml, fsync_directory, LIBRARY
-from .bag_format import message_definition, PROFILE, qos_profiles_yaml, qos_to_dict
-from .bag_format import SERIALIZATION_FORMAT, type_description_hash, type_name
-from .bag_format import write_metadata_file
+from .bag_format import bag_metadata, COMPRESSION, drop_empty_summary_groups, dump_yaml
+from .bag_format import fsync_directory, LIBRARY, message_definition, PROFILE
+from .bag_format import qos_profiles_yaml, qos_to_dict, ROSBAG2_RECORD, SERIALIZATION_FORMAT
+from .bag_format import type_description_hash, type_name, write_metadata_file
+
+#: Default bound of the unsaved bytes a recorder keeps while the disk refuses them.
+MAX_PENDING_BYTES = 128 << 20
+
+
+class RecordingStopped(OSError):
+    """The recording gave up: too much data could not be saved (see `BagRecorder`)."""
 
 
 # --- writing -------------------------------------------------------------------------------
@@ -89,6 +106,18 @@ class _DiskSink:
         self.committed += len(data)
         del self.pending[:len(data)]
 
+    def discard(self):
+        """Forget the pending bytes; return how many there were."""
+        dropped = len(self.pending)
+        self.pending = bytearray()
+        return dropped
+
+    def fix_summary(self):
+        """Drop empty summary groups from the pending end of a finished file."""
+        tail = bytes(self.pending)
+        # the summary follows the last flush, so it is pending as a whole
+        self.pending = bytearray(drop_empty_summary_groups(tail, self.committed))
+
 
 def _create_bag_directory(record_dir, node_name):
     try:
@@ -128,6 +157,16 @@ class BagRecorder:
         Chunk compression; rosbag2's default is none.
     chunk_size : int
         Chunk size (bytes) above which a chunk is closed before the next flush.
+    max_pending_bytes : int
+        Unsaved bytes (the disk refused them) above which the recording stops with
+        `RecordingStopped`.
+
+    Attributes
+    ----------
+    lost_messages : int
+        Messages dropped since the recording stopped.
+    stopped : str or None
+        Why the recording stopped, or None.
 
     Raises
     ------
@@ -137,7 +176,7 @@ class BagRecorder:
     """
 
     def __init__(self, record_dir, node_name='cable_balance_planner', *, compression='none',
-                 chunk_size=1 << 20):
+                 chunk_size=1 << 20, max_pending_bytes=MAX_PENDING_BYTES):
         if compression not in COMPRESSION:
             raise ValueError(f'compression must be one of {sorted(COMPRESSION)}, '
                              f'got {compression!r}')
@@ -161,7 +200,10 @@ class BagRecorder:
         self._schemas = {}      # type name -> schema id
         self._topics = {}       # topic name -> dict (see bag_metadata) + channel_id, sequence
         self._start_ns = self._end_ns = None
-        self._dirty = False     # messages written since the last rosbag2 metadata record
+        self._saved = self._snapshot()      # counts and times as of the last good flush
+        self._max_pending = int(max_pending_bytes)
+        self.lost_messages = 0
+        self.stopped = None
         self._closed = False
         try:
             self._sink.commit()
@@ -236,6 +278,10 @@ class BagRecorder:
             info = self._topics.get(topic)
             if info is None:
                 raise ValueError(f'topic {topic!r} was not declared with add_topic')
+            if self.stopped:
+                self.lost_messages += 1
+                raise RecordingStopped(errno.EIO, f'recording {self.mcap_path} stopped '
+                                                  f'({self.stopped}); message not recorded')
             info['sequence'] = (info['sequence'] + 1) & 0xFFFFFFFF
             self._writer.add_message(channel_id=info['channel_id'], log_time=time_ns,
                                      data=data, publish_time=time_ns,
@@ -243,7 +289,25 @@ class BagRecorder:
             info['message_count'] += 1
             self._start_ns = time_ns if self._start_ns is None else min(self._start_ns, time_ns)
             self._end_ns = time_ns if self._end_ns is None else max(self._end_ns, time_ns)
-            self._dirty = True
+
+    def add_metadata(self, name, data):
+        """
+        Add an MCAP Metadata record (kept in memory until the next `flush`).
+
+        Parameters
+        ----------
+        name : str
+            Record name, e.g. ``bag_format.PARAMETERS_RECORD``.
+        data : dict
+            str -> str.
+
+        """
+        with self._lock:
+            self._check_open()
+            if self.stopped:
+                raise RecordingStopped(errno.EIO, f'recording {self.mcap_path} stopped '
+                                                  f'({self.stopped}); {name} not recorded')
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
     def flush(self):
         """
@@ -254,15 +318,56 @@ class BagRecorder:
         OSError
             If the disk refuses the data (full, read-only, ...); the file keeps what earlier
             flushes saved and the data is retried at the next flush.
+        RecordingStopped
+            (an OSError) If the disk refused the data and more than ``max_pending_bytes``
+            are unsaved: they are dropped and the recording stops.
 
         """
         with self._lock:
-            self._check_open()
-            self._writer.flush()
-            if self._dirty:
-                self._add_metadata_record()
-            self._sink.commit()
+            self._sync()
             write_metadata_file(self.bag_path, self.metadata())
+
+    def sync(self):
+        """Put everything written so far into the MCAP file, as `flush`, not metadata.yaml."""
+        with self._lock:
+            self._sync()
+
+    def write_metadata(self):
+        """Rewrite ``metadata.yaml`` for what is in the MCAP file (atomically)."""
+        with self._lock:
+            self._check_open()
+            write_metadata_file(self.bag_path, self.metadata())
+
+    def _sync(self):
+        self._check_open()
+        if self.stopped:
+            raise RecordingStopped(errno.EIO, f'recording {self.mcap_path} stopped '
+                                              f'({self.stopped})')
+        self._writer.flush()
+        try:
+            self._sink.commit()
+        except OSError as error:
+            if len(self._sink.pending) <= self._max_pending:
+                raise
+            self._stop(error)
+        self._saved = self._snapshot()
+
+    def _stop(self, error):
+        """Drop the unsaved data and refuse more; raise RecordingStopped."""
+        dropped = self._sink.discard()
+        lost = sum(t['message_count'] for t in self._topics.values()) - \
+            sum(self._saved[0].values())
+        self.lost_messages += lost
+        self.stopped = (f'{dropped} unsaved bytes ({lost} messages) dropped: more than '
+                        f'{self._max_pending} bytes could not be written: '
+                        f'{error.strerror or error}')
+        raise RecordingStopped(error.errno or errno.EIO,
+                               f'recording {self.mcap_path} stopped: {self.stopped}') \
+            from error
+
+    def _snapshot(self):
+        return ({t: info['message_count'] for t, info in self._topics.items()},
+                self._start_ns, self._end_ns)
 
     def close(self):
         """
@@ -280,8 +385,16 @@ class BagRecorder:
                 return
             self._closed = True
             try:
-                self._add_metadata_record()
+                if self.stopped:
+                    write_metadata_file(self.bag_path, self.metadata())
+                    raise RecordingStopped(
+                        errno.EIO, f'recording {self.mcap_path} was stopped ({self.stopped}; '
+                        f'{self.lost_messages} messages lost in all): the file ends at its '
+                        'last good flush, without summary')
+                self._writer.add_metadata(ROSBAG2_RECORD, {
+                    'serialized_metadata': dump_yaml(self.metadata())})
                 self._writer.finish()
+                self._sink.fix_summary()
                 self._sink.commit()
                 write_metadata_file(self.bag_path, self.metadata())
             finally:
@@ -293,14 +406,14 @@ class BagRecorder:
         return self._closed
 
     def metadata(self):
-        """Return the BagMetadata dict of everything written so far."""
-        return bag_metadata(self.file_name, list(self._topics.values()), self._start_ns,
-                            self._end_ns)
-
-    def _add_metadata_record(self):
-        serialized = dump_yaml(self.metadata())
-        self._writer.add_metadata('rosbag2', {'serialized_metadata': serialized})
-        self._dirty = False
+        """Return the BagMetadata dict of everything written so far (saved, once stopped)."""
+        if not self.stopped:
+            return bag_metadata(self.file_name, list(self._topics.values()), self._start_ns,
+                                self._end_ns)
+        counts, start, end = self._saved
+        topics = [{**info, 'message_count': counts.get(name, 0)}
+                  for name, info in self._topics.items()]
+        return bag_metadata(self.file_name, topics, start, end)
 
     def _check_open(self):
         if self._closed:
