@@ -129,14 +129,20 @@ def test_late_subscriber_gets_the_last_plan(context, client):
     reply = client.send('plan_request', plan_request(GOAL, START, TF))
     assert reply.level == 'OK'
     late = PlannerClient(context, name='cbp_late_subscriber')
+    last = reply.values['request_id']
+
+    def ids():
+        return [{kv.key: kv.value for kv in a.status[0].values}['request_id']
+                for a in late.received['plan_status']]
     try:
-        assert late.spin_until(lambda: all(late.received.values()), 20.0), \
+        assert late.spin_until(lambda: all(late.received.values()) and last in ids(), 20.0), \
             {k: len(v) for k, v in late.received.items()}
-        assert all(len(v) == 1 for v in late.received.values())   # depth 1: the last plan
+        late.spin_for(0.5)
+        # plan outputs: depth 1, the last plan
+        assert all(len(late.received[name]) == 1 for name in PLAN_OUTPUTS)
         assert stamp_ns(late.received['pulley_trajectory'][0].header) == stamp_ns(reply.header)
-        status = late.received['plan_status'][0].status[0]
-        assert {kv.key: kv.value for kv in status.values}['request_id'] == \
-            reply.values['request_id']
+        # plan_status: a deep history (1000), so the statuses so far, in order, up to the last
+        assert ids() == [str(k) for k in range(1, int(last) + 1)]
     finally:
         late.destroy()
 

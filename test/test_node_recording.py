@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 
+from cable_balance_planner.ros import bag_reader
 from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader, NonSeekingReader
 from mcap_ros2.decoder import DecoderFactory
@@ -103,8 +104,14 @@ def test_kill_9_after_two_plans_loses_neither(context, tmp_path):
     bag = bag_dir(tmp_path)
     (mcap_file,) = [f for f in os.listdir(bag) if f.endswith('.mcap')]
     check_plans(mcap_messages(os.path.join(bag, mcap_file), seeking=False), client, replies)
+    # metadata.yaml is rewritten after the statuses are published, so it may lag the MCAP
+    # file by the last plan; rebuilt from the file alone it counts both
     with open(os.path.join(bag, 'metadata.yaml')) as stream:
         info = yaml.safe_load(stream)['rosbag2_bagfile_information']
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in info['topics_with_message_count']}
+    assert counts[f'{NS}/plan_status'] in (1, 2)
+    info = bag_reader.rebuild_metadata(bag)
     counts = {t['topic_metadata']['name']: t['message_count']
               for t in info['topics_with_message_count']}
     assert counts[f'{NS}/plan_status'] == 2 and counts[f'{NS}/pulley_trajectory'] == 2
