@@ -93,12 +93,30 @@ def executable(name=EXECUTABLE):
 class NodeProcess:
     """A planner node process; its stderr (the log) goes to a file."""
 
-    def __init__(self, *ros_args, command=None):
-        """Start ``command`` (default the console script) with ``--ros-args *ros_args``."""
+    def __init__(self, *ros_args, command=None, env=None, cwd=None):
+        """
+        Start ``command`` (default the console script) with ``--ros-args *ros_args``.
+
+        `env` updates the inherited environment (a value None removes a variable).
+        """
         self._log = tempfile.TemporaryFile(mode='w+')
         argv = [command or executable()] + (['--ros-args', *ros_args] if ros_args else [])
+        environ = dict(os.environ)
+        for name, value in (env or {}).items():
+            if value is None:
+                environ.pop(name, None)
+            else:
+                environ[name] = value
         self.process = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=self._log,
-                                        stderr=subprocess.STDOUT, env=dict(os.environ))
+                                        stderr=subprocess.STDOUT, env=environ, cwd=cwd)
+
+    def rss_kb(self):
+        """Return the resident set size of the process, kB (VmRSS of /proc/PID/status)."""
+        with open(f'/proc/{self.process.pid}/status') as stream:
+            for line in stream:
+                if line.startswith('VmRSS:'):
+                    return int(line.split()[1])
+        raise RuntimeError('no VmRSS in /proc status')
 
     def output(self):
         """Return everything the process printed so far."""

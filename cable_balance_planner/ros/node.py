@@ -302,9 +302,8 @@ class PlannerNode(Node):
         """Solve one small task, so that the first request does not pay for loading."""
         config = self._config
         start = np.array(config.params['start_position'], dtype=float)
-        try:
-            plan(start, start + [0.01, 0.0, -0.01], 1.0, robot=config.robot, compare=False,
-                 **config.options.__dict__)
+        try:        # with the default solver options: they only load the model
+            plan(start, start + [0.01, 0.0, -0.01], 1.0, robot=config.robot, compare=False)
         except ValueError:
             pass
         self.get_logger().info('ready')
