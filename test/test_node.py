@@ -179,6 +179,21 @@ def test_bad_request_gets_error_and_node_keeps_serving(client, case):
     assert client.send('plan_request', plan_request(START, GOAL, TF)).level == 'OK'
 
 
+def test_control_characters_from_messages_are_escaped(client, planner):
+    reply = client.send('plan_request', plan_request(START, GOAL, TF,
+                                                     frame_id='world\n[INFO] forged\x1b[2J'))
+    assert reply.level == 'ERROR'
+    assert reply.status.message == (
+        "bad request: plan_request is in frame 'world\\n[INFO] forged\\x1b[2J', but the "
+        "planner works in 'world' (parameter frame_id; an empty frame_id means it)")
+    client.spin_for(0.3)
+    lines = planner.output().splitlines()
+    assert not any(line.startswith('[INFO] forged') for line in lines)
+    assert any(line.endswith("frame 'world\\n[INFO] forged\\x1b[2J', but the planner works "
+                             "in 'world' (parameter frame_id; an empty frame_id means it)")
+               for line in lines)
+
+
 def test_requests_are_queued_and_served_in_order(client):
     first = client.sent + 1
     before = {name: len(client.received[name]) for name in client.received}

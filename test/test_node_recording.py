@@ -7,6 +7,7 @@ after a clean shutdown and after a ``kill -9``; ``replay --replan`` re-solves th
 """
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -27,6 +28,8 @@ NS = '/cable_balance_planner'
 PATH1 = ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0)
 PATH2 = ((-0.4, -0.2, 0.55), (0.35, 0.05, 1.2), 1.0)
 REPLAY = os.path.join(os.path.dirname(sys.executable), 'cable-balance-replay')
+DOCTOR = shutil.which('pymcap-cli', path=os.path.dirname(sys.executable)) or \
+    shutil.which('pymcap-cli')
 
 
 @pytest.fixture(scope='module')
@@ -119,6 +122,15 @@ def test_kill_9_after_two_plans_loses_neither(context, tmp_path):
     proc = subprocess.run([REPLAY, '--replan', bag], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    # repaired, the bag keeps the parameters the node ran with, and its container is clean
+    bag_reader.repair_bag(bag)
+    with open(os.path.join(bag, mcap_file), 'rb') as stream:
+        names = [m.name for m in make_reader(stream).iter_metadata()]
+    assert names == ['cable_balance_planner.parameters', 'rosbag2']
+    if DOCTOR:
+        proc = subprocess.run([DOCTOR, 'doctor', os.path.join(bag, mcap_file)],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
 def test_clean_shutdown_finalizes_a_bag_both_readers_open(context, tmp_path):

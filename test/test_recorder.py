@@ -9,6 +9,7 @@ expected schema texts are rebuilt here from the installed ``.msg`` files by a se
 import array
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -144,12 +145,24 @@ def test_summary_statistics_and_indexes(recording):
             hashes = yaml.safe_load(s)['type_hashes']
         assert channel.metadata['topic_type_hash'] == hashes[0]['hash_string']
         assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
-    # a rosbag2 metadata record; the last one describes the whole bag
+    # one rosbag2 metadata record, written at close: it describes the whole bag
     rosbag2 = [m for m in metadata if m.name == 'rosbag2']
-    assert rosbag2 and len(summary.metadata_indexes) == len(metadata)
+    assert len(rosbag2) == 1 and len(summary.metadata_indexes) == len(metadata)
     final = yaml.safe_load(rosbag2[-1].metadata['serialized_metadata'])
     assert final['version'] == 9 and final['storage_identifier'] == 'mcap'
     assert final['message_count'] == len(written)
+
+
+def test_pymcap_cli_doctor_passes(recording):
+    recorder, _ = recording
+    doctor = shutil.which('pymcap-cli', path=os.path.dirname(sys.executable)) or \
+        shutil.which('pymcap-cli')
+    if doctor is None:
+        pytest.skip('pymcap-cli is not installed (extra "test")')
+    proc = subprocess.run([doctor, 'doctor', recorder.mcap_path], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'passed MCAP doctor checks' in proc.stdout
 
 
 @pytest.mark.parametrize('type_name', sorted(DEPENDENCIES))

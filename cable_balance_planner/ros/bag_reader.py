@@ -17,8 +17,9 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 import yaml
 
-from .bag_format import bag_metadata, dump_yaml, LIBRARY, MCAP_MAGIC, METADATA_FILE
-from .bag_format import parse_qos_profiles, PROFILE, write_metadata_file
+from .bag_format import bag_metadata, dump_yaml, fix_summary_file, LIBRARY, MCAP_MAGIC
+from .bag_format import METADATA_FILE, parse_qos_profiles, PROFILE, ROSBAG2_RECORD
+from .bag_format import write_metadata_file
 
 
 # --- reading, rebuilding, repairing --------------------------------------------------------
@@ -249,12 +250,18 @@ def repair_bag(bag):
                 channel_ids = {cid: writer.register_channel(
                     c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0),
                     dict(c.metadata)) for cid, c in sorted(contents.channels.items())}
+                for record in contents.metadata:    # the node's parameters records
+                    if record.name != ROSBAG2_RECORD:
+                        writer.add_metadata(record.name, dict(record.metadata))
                 for m in contents.messages:
                     writer.add_message(channel_ids[m.channel_id], m.log_time, m.data,
                                        m.publish_time, m.sequence)
                 writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(metadata)})
                 writer.finish()
                 stream.flush()
+            fix_summary_file(tmp)
+            with open(tmp, 'rb') as stream:
+                os.fsync(stream.fileno())
                 os.fsync(stream.fileno())
             os.replace(tmp, mcap_path)
         except OSError as error:

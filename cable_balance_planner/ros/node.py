@@ -160,7 +160,7 @@ def check_limits(task, params):
     """
     tf, rate = task.duration, params['sample_rate']
     if tf > params['max_final_time']:
-        raise ValueError(f'final time {tf:g} s exceeds max_final_time '
+        raise ValueError(f'final time {tf:.10g} s exceeds max_final_time '
                          f"{params['max_final_time']:g} s (parameter max_final_time)")
     samples = max(2.0, round(tf * rate) + 1.0)
     if samples > params['max_samples']:
