@@ -1,18 +1,21 @@
 """
-End-to-end latency of the planner node: plan request published -> pulley trajectory received.
+End-to-end latency of the planner node, recording off and on: request -> trajectory, status.
 
-Starts the installed ``cable-balance-planner`` (recording off) once with ``compare:=true``
-(the default: the unbalanced comparison is solved after the trajectories are published,
-before plan_status) and once with ``compare:=false``, sends the paper's Path 1 (balanced,
-(0.5, -0.3, 1.1) -> (-0.1, 0.45, 0.3) m in 1 s) one request at a time, and prints the median
-and 90th percentile of the latency to ``~/pulley_trajectory`` and to ``~/plan_status``, the
-node's own per-plan breakdown (solve, comparison) and the bare in-process ``plan()`` time
-of the same request. Target: median pulley latency <= 50 ms.
+Starts the installed ``cable-balance-planner`` twice in one run, with ``record:=false`` and
+with ``record:=true`` (into a temporary directory), both with the default ``compare:=true``
+(the unbalanced comparison is solved after the trajectories are published, before
+plan_status), sends the paper's Path 1 (balanced, (0.5, -0.3, 1.1) -> (-0.1, 0.45, 0.3) m in
+1 s) one request at a time, and prints the median and 90th percentile of the latency to
+``~/pulley_trajectory`` and to ``~/plan_status``, the node's own per-plan breakdown (solve,
+comparison) and the bare in-process ``plan()`` time of the same request. Targets: median
+status latency with recording on within 10 ms of recording off; trajectory latency
+unchanged.
 
 DDS stays on loopback: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a ROS_DOMAIN_ID of its
 own (``--domain-id``, default 142) are set before rclpy is imported.
 
-Usage: ``python benchmarks/bench_node_latency.py [--requests 20] [--domain-id 142]``
+Usage: ``python benchmarks/bench_node_latency.py [--requests 20] [--rounds 2]
+[--domain-id 142] [--executable PATH]``
 """
 
 import argparse
@@ -56,7 +59,7 @@ def bare_solve_ms(requests):
     return out
 
 
-def run_node(compare, requests):
+def run_node(record, requests, exe=None):
     """Start the node, send the requests; return per-request latencies and status values."""
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import Transform, Vector3
@@ -66,11 +69,14 @@ def run_node(compare, requests):
     from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
     from trajectory_msgs.msg import MultiDOFJointTrajectoryPoint
 
-    exe = os.path.join(os.path.dirname(sys.executable), 'cable-balance-planner')
-    exe = exe if os.path.exists(exe) else shutil.which('cable-balance-planner')
+    if exe is None:
+        exe = os.path.join(os.path.dirname(sys.executable), 'cable-balance-planner')
+        exe = exe if os.path.exists(exe) else shutil.which('cable-balance-planner')
     log = tempfile.TemporaryFile(mode='w+')
-    process = subprocess.Popen([exe, '--ros-args', '-p', 'record:=false', '-p',
-                                f'compare:={"true" if compare else "false"}'],
+    record_dir = tempfile.mkdtemp(prefix='cbp_bench_rec_')
+    process = subprocess.Popen([exe, '--ros-args', '-p',
+                                f'record:={"true" if record else "false"}',
+                                '-p', f'record_dir:={record_dir}'],
                                stdout=log, stderr=subprocess.STDOUT)
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -124,14 +130,19 @@ def run_node(compare, requests):
         rclpy.try_shutdown(context=context)
         process.send_signal(signal.SIGINT)
         process.wait(30)
+        shutil.rmtree(record_dir, ignore_errors=True)
     return rows
 
 
 def main():
     """Run the benchmark and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
-    parser.add_argument('--requests', type=int, default=20)
+    parser.add_argument('--requests', type=int, default=20, help='per node run')
+    parser.add_argument('--rounds', type=int, default=2,
+                        help='node runs per setting, alternating off and on')
     parser.add_argument('--domain-id', type=int, default=142)
+    parser.add_argument('--executable', help='the node executable to measure (default: the '
+                        'installed cable-balance-planner)')
     args = parser.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
@@ -139,7 +150,8 @@ def main():
     os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='cbp_bench_log_'))
 
     bare = bare_solve_ms(args.requests)
-    print(f'Path 1 balanced, {args.requests} requests each (after {WARM_UP} warm-up), '
+    print(f'Path 1 balanced, {args.rounds} x {args.requests} requests per setting (after '
+          f'{WARM_UP} warm-up each), '
           f'ROS_DOMAIN_ID={args.domain_id}, loopback only')
     print(f'bare plan() in-process, compare=False: median {bare[False][0]:6.1f} ms '
           f'(solver {bare[False][1]:.1f} ms)')
@@ -147,16 +159,24 @@ def main():
     print()
     print(f'{"node":16s} {"pulley median":>14s} {"p90":>7s} {"status median":>14s} '
           f'{"p90":>7s} {"solve":>7s} {"compare":>8s}  (ms)')
-    for compare in (True, False):
-        rows = run_node(compare, args.requests)
+    pooled = {False: [], True: []}
+    for _ in range(args.rounds):        # alternated, so that a change of load hits both
+        for record in (False, True):
+            pooled[record] += run_node(record, args.requests, args.executable)
+    medians = {}
+    for record, rows in pooled.items():
         col = {k: [r[k] for r in rows] for k in rows[0]}
-        print(f'{"compare:=" + str(compare).lower():16s} '
+        medians[record] = {k: statistics.median(v) for k, v in col.items()}
+        print(f'{"record:=" + str(record).lower():16s} '
               f'{statistics.median(col["pulley_ms"]):14.1f} '
               f'{percentile(col["pulley_ms"], 90):7.1f} '
               f'{statistics.median(col["status_ms"]):14.1f} '
               f'{percentile(col["status_ms"], 90):7.1f} '
               f'{statistics.median(col["solve_ms"]):7.1f} '
               f'{statistics.median(col["compare_ms"]):8.1f}')
+    print(f'\nrecording on - off, medians: status '
+          f'{medians[True]["status_ms"] - medians[False]["status_ms"]:+.1f} ms (target <= 10), '
+          f'pulley {medians[True]["pulley_ms"] - medians[False]["pulley_ms"]:+.1f} ms')
     print('\npulley: publish -> ~/pulley_trajectory received; status: -> ~/plan_status '
           "received;\nsolve: the node's balanced solve (solve_time_ms); compare: its "
           'unbalanced comparison (compare_time_ms)')

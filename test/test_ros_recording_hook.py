@@ -10,9 +10,11 @@ import time
 
 from cable_balance_planner.ros.node import INPUTS, OUTPUTS, PlannerNode
 from cable_balance_planner.ros.recording import RecordingHook
+from diagnostic_msgs.msg import DiagnosticArray
 from planner_client import goal_pose, plan_request, rclpy_context
 import pytest
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 
 START, GOAL, TF = (0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0
 NAMESPACE = '/hook_test'
@@ -35,7 +37,10 @@ class FakeRecorder:
         self.topics[topic] = msg_type
 
     def write(self, topic, msg, time_ns):
-        assert topic in self.topics and isinstance(msg, self.topics[topic])
+        assert topic in self.topics
+        if isinstance(msg, bytes):          # published messages come serialized
+            msg = deserialize_message(msg, self.topics[topic])
+        assert isinstance(msg, self.topics[topic])
         if topic in self.failing:
             raise OSError(28, 'No space left on device')
         self.writes.append((topic, msg, time_ns))
@@ -85,7 +90,7 @@ def published_statuses(node, fake):
     publish = node._pubs['plan_status'].publish
 
     def spy(msg):
-        sent.append((msg.status[0], fake.synced))
+        sent.append((deserialize_message(msg, DiagnosticArray).status[0], fake.synced))
         publish(msg)
     node._pubs['plan_status'].publish = spy
     return sent
@@ -163,7 +168,7 @@ def test_burst_is_group_committed_and_published_in_order(context, tmp_path):
         for status, synced in sent:
             assert 'must be > 0 s' in status.message
             # its own record is among the synced writes
-            assert any(r is status for r in recorded[:synced])
+            assert status in recorded[:synced]
         assert len(fake.writes) == 100
         assert fake.syncs < 1 + 2 * 50            # grouped: fewer syncs than statuses
     finally:

@@ -213,6 +213,62 @@ def dump_yaml(data):
                      allow_unicode=True, width=1 << 16)
 
 
+_PLAIN_KEY = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
+
+
+def dump_block_yaml(data):
+    """
+    Return `data` (dicts, lists, str, int, bool, None) as block YAML, fast.
+
+    The same document as `dump_yaml` for a YAML reader, in a fraction of its time (strings
+    are written JSON-quoted): ``metadata.yaml`` is rewritten with it while the node runs.
+    """
+    return '\n'.join(_block(data, 0)) + '\n'
+
+
+def _scalar(value):
+    if value is None:
+        return '~'
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return yaml.safe_dump(value).splitlines()[0]
+    if isinstance(value, str):
+        return json.dumps(value)
+    if value == {} or value == []:
+        return '{}' if isinstance(value, dict) else '[]'
+    raise TypeError(f'cannot write {type(value).__name__} as a YAML scalar')
+
+
+def _is_scalar(value):
+    return not isinstance(value, (dict, list, tuple)) or len(value) == 0
+
+
+def _block(value, indent):
+    pad, lines = ' ' * indent, []
+    if isinstance(value, dict):
+        for key, item in value.items():
+            key = key if _PLAIN_KEY.match(str(key)) else json.dumps(str(key))
+            if _is_scalar(item):
+                lines.append(f'{pad}{key}: {_scalar(item)}')
+            else:
+                lines.append(f'{pad}{key}:')
+                lines.extend(_block(item, indent + 2))
+    elif isinstance(value, (list, tuple)):
+        for item in value:
+            if _is_scalar(item):
+                lines.append(f'{pad}- {_scalar(item)}')
+            else:
+                inner = _block(item, indent + 2)
+                inner[0] = f'{pad}- {inner[0][indent + 2:]}'
+                lines.extend(inner)
+    else:
+        lines.append(pad + _scalar(value))
+    return lines
+
+
 def qos_profiles_yaml(profiles):
     """Return the channel metadata value ``offered_qos_profiles`` for a list of profiles."""
     return dump_yaml([qos_to_dict(q) for q in profiles])
@@ -290,7 +346,7 @@ def write_metadata_file(bag_path, metadata):
     """
     path = os.path.join(bag_path, METADATA_FILE)
     tmp = os.path.join(bag_path, '.' + METADATA_FILE + '.tmp')
-    text = dump_yaml({'rosbag2_bagfile_information': metadata})
+    text = dump_block_yaml({'rosbag2_bagfile_information': metadata})
     try:
         with open(tmp, 'w') as stream:
             stream.write(text)

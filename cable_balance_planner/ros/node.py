@@ -59,6 +59,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
@@ -404,9 +405,15 @@ class PlannerNode(Node):
         else:
             self.get_logger().info(f'request {request.request_id} ({request.topic}): {message}')
         status = messages.plan_status(header, level, message, values)
+        if self._writer is not None:        # recorded and published: serialized once
+            status = serialize_message(status)
         return self._pubs['plan_status'].topic_name, status, self._now_ns()
 
     def _publish(self, name, msg, record=True):
+        """Publish `msg` (or its CDR bytes); recorded, serialized once for both."""
+        record = record and self._writer is not None
+        if record and not isinstance(msg, bytes):
+            msg = serialize_message(msg)
         with self._publish_lock:
             try:
                 self._pubs[name].publish(msg)
