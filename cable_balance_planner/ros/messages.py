@@ -1,7 +1,7 @@
 """
 Pure conversions between plan results and ROS 2 messages (no node, no ROS graph).
 
-Outputs (DESIGN.md, "ROS interface"): a sampled `Trajectory` of a `PlanResult` becomes
+Outputs (doc/node.md, "Topics"): a sampled `Trajectory` of a `PlanResult` becomes
 
 - `pulley_trajectory`: JointTrajectory, joints ``pulley_1..n``, positions beta (rad),
   velocities, accelerations, effort tau (N m); the filled fields are selectable for
@@ -251,7 +251,7 @@ def plan_status(header, level, message, values):
 
 def result_values(result):
     """
-    Return the plan_status key/values of a plan result (DESIGN.md), in a fixed order.
+    Return the plan_status key/values of a plan result (doc/node.md), in a fixed order.
 
     ``min_tension`` is the smallest tension of all cables, ``min_tension_cable`` its cable
     and ``min_tension_time`` its time; the per-cable values are in ``min_tension_per_cable``.
