@@ -1,11 +1,12 @@
 """
 End-to-end latency of the planner node, recording off and on: request -> trajectory, status.
 
-Starts the installed ``cable-balance-planner`` twice in one run, with ``record:=false`` and
-with ``record:=true`` (into a temporary directory), both with the default ``compare:=true``
-(the unbalanced comparison is solved after the trajectories are published, before
-plan_status), sends the paper's Path 1 (balanced, (0.5, -0.3, 1.1) -> (-0.1, 0.45, 0.3) m in
-1 s) one request at a time, and prints the median and 90th percentile of the latency to
+Starts the installed ``cable-balance-planner`` twice, side by side in namespaces of their own,
+with ``record:=false`` and with ``record:=true`` (into a temporary directory), both with the
+default ``compare:=true`` (the unbalanced comparison is solved after the trajectories are
+published, before plan_status), sends the paper's Path 1 (balanced, (0.5, -0.3, 1.1) ->
+(-0.1, 0.45, 0.3) m in 1 s) one request at a time to each by turns (so that the load of a
+shared machine hits both alike), and prints the median and 90th percentile of the latency to
 ``~/pulley_trajectory`` and to ``~/plan_status``, the node's own per-plan breakdown (solve,
 comparison) and the bare in-process ``plan()`` time of the same request. Targets: median
 status latency with recording on within 10 ms of recording off; trajectory latency
@@ -14,8 +15,8 @@ unchanged.
 DDS stays on loopback: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a ROS_DOMAIN_ID of its
 own (``--domain-id``, default 142) are set before rclpy is imported.
 
-Usage: ``python benchmarks/bench_node_latency.py [--requests 20] [--rounds 2]
-[--domain-id 142] [--executable PATH]``
+Usage: ``python benchmarks/bench_node_latency.py [--requests 30] [--domain-id 142]
+[--executable PATH]``
 """
 
 import argparse
@@ -59,47 +60,70 @@ def bare_solve_ms(requests):
     return out
 
 
-def run_node(record, requests, exe=None):
-    """Start the node, send the requests; return per-request latencies and status values."""
-    from diagnostic_msgs.msg import DiagnosticArray
+class _Target:
+    """One planner process (namespace of its own) and the bench's endpoints for it."""
+
+    def __init__(self, node, exe, record, record_dir):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+
+        namespace = f'/bench_record_{"on" if record else "off"}'
+        self.log = tempfile.TemporaryFile(mode='w+')
+        self.process = subprocess.Popen(
+            [exe, '--ros-args', '-p', f'record:={"true" if record else "false"}',
+             '-p', f'record_dir:={record_dir}', '-r', f'__ns:={namespace}'],
+            stdout=self.log, stderr=subprocess.STDOUT)
+        latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.arrivals = {'pulley': [], 'status': []}
+        prefix = f'{namespace}{NODE}'
+        node.create_subscription(
+            JointTrajectory, f'{prefix}/pulley_trajectory',
+            lambda m: self.arrivals['pulley'].append(time.perf_counter()), latched)
+        node.create_subscription(
+            DiagnosticArray, f'{prefix}/plan_status',
+            lambda m: self.arrivals['status'].append((time.perf_counter(), m)), latched)
+        self.pub = node.create_publisher(MultiDOFJointTrajectory, f'{prefix}/plan_request',
+                                         10)
+
+    def output(self):
+        self.log.seek(0)
+        return self.log.read()
+
+
+def run_nodes(requests, exe=None):
+    """
+    Start a node with recording off and one with it on; send them requests by turns.
+
+    Request k goes to one node, then (once answered) to the other, the order alternating,
+    so that a change of the machine's load hits both alike. Return record -> list of rows
+    (latencies and status values).
+    """
     from geometry_msgs.msg import Transform, Vector3
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
     from trajectory_msgs.msg import MultiDOFJointTrajectoryPoint
 
     if exe is None:
         exe = os.path.join(os.path.dirname(sys.executable), 'cable-balance-planner')
         exe = exe if os.path.exists(exe) else shutil.which('cable-balance-planner')
-    log = tempfile.TemporaryFile(mode='w+')
     record_dir = tempfile.mkdtemp(prefix='cbp_bench_rec_')
-    process = subprocess.Popen([exe, '--ros-args', '-p',
-                                f'record:={"true" if record else "false"}',
-                                '-p', f'record_dir:={record_dir}'],
-                               stdout=log, stderr=subprocess.STDOUT)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('cbp_latency_bench', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    arrivals = {'pulley': [], 'status': []}
-    node.create_subscription(JointTrajectory, f'{NODE}/pulley_trajectory',
-                             lambda m: arrivals['pulley'].append(time.perf_counter()), latched)
-    node.create_subscription(DiagnosticArray, f'{NODE}/plan_status',
-                             lambda m: arrivals['status'].append((time.perf_counter(), m)),
-                             latched)
-    pub = node.create_publisher(MultiDOFJointTrajectory, f'{NODE}/plan_request', 10)
+    targets = {record: _Target(node, exe, record, record_dir) for record in (False, True)}
 
     def spin_until(predicate, timeout=60.0):
         deadline = time.monotonic() + timeout
         while not predicate():
-            if time.monotonic() > deadline or process.poll() is not None:
-                log.seek(0)
-                raise RuntimeError('planner node not answering:\n' + log.read())
-            executor.spin_once(timeout_sec=0.01)
+            for target in targets.values():
+                if time.monotonic() > deadline or target.process.poll() is not None:
+                    raise RuntimeError('planner node not answering:\n' + target.output())
+            executor.spin_once(timeout_sec=0.005)
 
     msg = MultiDOFJointTrajectory(joint_names=['end_effector'])
     msg.header.frame_id = 'world'
@@ -108,28 +132,33 @@ def run_node(record, requests, exe=None):
         point.time_from_start.sec = int(t)
         point.transforms = [Transform(translation=Vector3(x=xyz[0], y=xyz[1], z=xyz[2]))]
         msg.points.append(point)
-    rows = []
+    rows = {False: [], True: []}
     try:
-        spin_until(lambda: pub.get_subscription_count() > 0)
+        spin_until(lambda: all(t.pub.get_subscription_count() > 0
+                               for t in targets.values()))
         for i in range(WARM_UP + requests):
-            before = len(arrivals['status'])
-            t0 = time.perf_counter()
-            pub.publish(msg)
-            spin_until(lambda: len(arrivals['status']) > before and
-                       len(arrivals['pulley']) > before)
-            t_status, status = arrivals['status'][-1]
-            values = {kv.key: kv.value for kv in status.status[0].values}
-            assert status.status[0].level == b'\x00', status.status[0].message
-            if i >= WARM_UP:
-                rows.append({'pulley_ms': (arrivals['pulley'][-1] - t0) * 1e3,
-                             'status_ms': (t_status - t0) * 1e3,
-                             'solve_ms': float(values['solve_time_ms']),
-                             'compare_ms': float(values['compare_time_ms'])})
+            for record in ((False, True) if i % 2 == 0 else (True, False)):
+                target = targets[record]
+                arrivals = target.arrivals
+                before = len(arrivals['status'])
+                t0 = time.perf_counter()
+                target.pub.publish(msg)
+                spin_until(lambda: len(arrivals['status']) > before and
+                           len(arrivals['pulley']) > before)
+                t_status, status = arrivals['status'][-1]
+                values = {kv.key: kv.value for kv in status.status[0].values}
+                assert status.status[0].level == b'\x00', status.status[0].message
+                if i >= WARM_UP:
+                    rows[record].append({'pulley_ms': (arrivals['pulley'][-1] - t0) * 1e3,
+                                         'status_ms': (t_status - t0) * 1e3,
+                                         'solve_ms': float(values['solve_time_ms']),
+                                         'compare_ms': float(values['compare_time_ms'])})
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-        process.send_signal(signal.SIGINT)
-        process.wait(30)
+        for target in targets.values():
+            target.process.send_signal(signal.SIGINT)
+            target.process.wait(30)
         shutil.rmtree(record_dir, ignore_errors=True)
     return rows
 
@@ -137,9 +166,7 @@ def run_node(record, requests, exe=None):
 def main():
     """Run the benchmark and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
-    parser.add_argument('--requests', type=int, default=20, help='per node run')
-    parser.add_argument('--rounds', type=int, default=2,
-                        help='node runs per setting, alternating off and on')
+    parser.add_argument('--requests', type=int, default=30, help='per node')
     parser.add_argument('--domain-id', type=int, default=142)
     parser.add_argument('--executable', help='the node executable to measure (default: the '
                         'installed cable-balance-planner)')
@@ -150,7 +177,7 @@ def main():
     os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='cbp_bench_log_'))
 
     bare = bare_solve_ms(args.requests)
-    print(f'Path 1 balanced, {args.rounds} x {args.requests} requests per setting (after '
+    print(f'Path 1 balanced, {args.requests} requests per node, by turns (after '
           f'{WARM_UP} warm-up each), '
           f'ROS_DOMAIN_ID={args.domain_id}, loopback only')
     print(f'bare plan() in-process, compare=False: median {bare[False][0]:6.1f} ms '
@@ -159,10 +186,7 @@ def main():
     print()
     print(f'{"node":16s} {"pulley median":>14s} {"p90":>7s} {"status median":>14s} '
           f'{"p90":>7s} {"solve":>7s} {"compare":>8s}  (ms)')
-    pooled = {False: [], True: []}
-    for _ in range(args.rounds):        # alternated, so that a change of load hits both
-        for record in (False, True):
-            pooled[record] += run_node(record, args.requests, args.executable)
+    pooled = run_nodes(args.requests, args.executable)
     medians = {}
     for record, rows in pooled.items():
         col = {k: [r[k] for r in rows] for k in rows[0]}

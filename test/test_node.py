@@ -220,6 +220,8 @@ def test_requests_are_queued_and_served_in_order(client):
     ('pulley_trajectory_fields', ['positions', 'torque'], 'unknown field'),
     ('stamp_policy', 'later', 'stamp_policy must be one of'),
     ('record', True, 'read-only'),
+    ('max_final_time', -1.0, 'out of range'),
+    ('max_samples', 1, 'out of range'),
 ])
 def test_invalid_parameter_is_rejected_and_previous_value_kept(client, name, value, match):
     previous = client.get_parameters(name)
