@@ -166,7 +166,7 @@ def test_limits_are_answered_at_once_and_sigterm_ends_a_long_solve(context, tmp_
         assert listener.wait_for([2, 3], 30.0), node.output()
         # answered while request 1 is still being solved, without solving or sampling
         assert 1 not in listener.statuses
-        assert listener.statuses[2].message == ('bad request: final time 1e+06 s exceeds '
+        assert listener.statuses[2].message == ('bad request: final time 1000000 s exceeds '
                                                 'max_final_time 60 s (parameter '
                                                 'max_final_time)')
         assert listener.statuses[3].message == (
