@@ -12,7 +12,8 @@ to the indirect solution's own discretisation error).
 import time
 
 from cable_balance_planner import plan
-from cable_balance_planner.core.bvp import descend_masses, SolverOptions
+from cable_balance_planner.core.bvp import SolverOptions
+from cable_balance_planner.core.continuation import descend_masses
 from cable_balance_planner.core.model import RobotModel
 from cable_balance_planner.core.pmp import CanonicalSystem
 from cable_balance_planner.core.robot import paper_robot
@@ -76,7 +77,7 @@ def test_the_random_paths_exercise_the_counterweight_bounds():
 
 # A long, slow move whose optimal masses (2.73, 2.36, 4.14 kg) are far from those that suit
 # the minimum-jerk guess (1.84, 1.52, 3.11 kg): the simultaneous BVP from the guess does not
-# converge, the descent in the masses (bvp.descend_masses) does.
+# converge, the descent in the masses (continuation.descend_masses) does.
 HARD_BALANCED = ((-0.26031525, -0.09398052, 0.72634329), (-0.05445652, 0.55203704, 1.28713642),
                  2.3605913859796286)
 

@@ -1,38 +1,25 @@
 """
 The two-point boundary value problem of optimal balancing and its solution, eqs. (28)-(37).
 
-Pipeline, in order: `minimum_jerk` and `initial_guess` (a motion, torques by inverse
-dynamics, co-states through the inverse control law, the best counterweights for that
-motion), `boundary_conditions` and `bc_jacobian` (eqs. 29, 37), `solve_fixed_set` (one
-``scipy.integrate.solve_bvp`` run with some counterweights free and the others held),
-`active_set` (0 <= mc_i <= mc_max with a KKT check from mu(tf)), and `solve_balancing`
-(the attempts: from the guess, `descend_masses`, continuations in the motion time).
+Pipeline, in order: `boundary_conditions` and `bc_jacobian` (eqs. 29, 37),
+`solve_fixed_set` (one ``scipy.integrate.solve_bvp`` run with some counterweights free and
+the others held) and `active_set` (0 <= mc_i <= mc_max with a KKT check from mu(tf)). The
+guess is built in `guess.py`, the attempts and continuations are in `continuation.py`.
 
 Failures are reported as a status word and a message, never raised.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 import time
 
 import numpy as np
 from scipy.integrate import solve_bvp
 from scipy.interpolate import PPoly
-from scipy.optimize import lsq_linear, minimize
 
 from .pmp import N_CORE
-from .result import objective
 
-# Mesh limit of each attempt before the last: a solve that needs more nodes than this has
-# usually lost its way, and a continuation finds the solution faster.
-ATTEMPT_NODES = 600
-# Largest number of L-BFGS-B iterations of `descend_masses`, and the solve_bvp tolerance of
-# its fixed-mode solves (the final simultaneous solve uses options.tol).
-DESCENT_ITERATIONS = 40
-DESCENT_TOL = 1e-3
 # Smallest row scale of the co-states and mu (state_scale).
 SCALE_FLOOR = 1e-6
-# Motion-time continuations tried in turn when the direct attempt fails: fractions of tf.
-CONTINUATION_LADDERS = ((0.5, 0.75, 1.0), (0.7, 0.85, 1.0), (1.3, 1.15, 1.0))
 
 
 @dataclass(frozen=True)
@@ -108,82 +95,6 @@ def budget_message(options, detail=''):
 
 class _BudgetExceeded(Exception):
     """Raised inside the BVP right-hand side when the time budget is spent."""
-
-
-def minimum_jerk(start, goal, final_time, t):
-    """
-    Minimum-jerk motion between rest points, the motion of the initial guess.
-
-    Parameters
-    ----------
-    start, goal : ndarray, shape (3,)
-        Rest positions at t = 0 and t = final_time.
-    final_time : float
-        Motion time tf.
-    t : ndarray, shape (m,)
-        Times in [0, tf].
-
-    Returns
-    -------
-    X, X_dot, X_ddot : ndarray, shape (3, m)
-
-    """
-    s = t / final_time
-    d = (np.asarray(goal) - np.asarray(start))[:, None]
-    X = start[:, None] + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
-    X_dot = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / final_time
-    X_ddot = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / final_time ** 2
-    return X, X_dot, X_ddot
-
-
-def best_counterweights(model, X, X_dot, X_ddot, t, mc_max):
-    """
-    Counterweights minimising J for a given motion, within 0 <= mc <= mc_max.
-
-    The inverse-dynamics torques are affine in mc, so J(mc) is a quadratic and its bounded
-    minimum a linear least-squares problem (trapezoidal weights on the nodes t).
-
-    Returns
-    -------
-    mc : ndarray, shape (n,)
-    at_bound : ndarray of bool, shape (n,)
-
-    """
-    n = model.robot.n_cables
-    tau0 = model.inverse_dynamics(X, X_dot, X_ddot, np.zeros(n))
-    dtau_dmc = model.inverse_dynamics_mc(X, X_dot, X_ddot, np.zeros(n))
-    w = np.sqrt(np.gradient(t))
-    A = (dtau_dmc * w).transpose(2, 0, 1).reshape(-1, n)
-    b = -(tau0 * w).T.reshape(-1)
-    upper = np.full(n, mc_max)
-    res = lsq_linear(A, b, bounds=(np.zeros(n), upper), method='bvls')
-    return res.x, res.active_mask != 0
-
-
-def initial_guess(system, model, start, goal, final_time, mc, t):
-    """
-    Build the initial guess of y on the mesh t from the minimum-jerk motion.
-
-    Torques come from inverse dynamics, psi_2 from the inverse control law
-    psi_2 = 2 M_t (J^T J)^{-1} J^T tau (eq. 27), psi_1 from the psi_2 equation
-    psi_2' = -dH/dX_dot (eq. 25) and mu by integrating mu' = -dH/dmc from mu(0) = 0.
-
-    Returns
-    -------
-    ndarray, shape (12 + n, m)
-
-    """
-    X, X_dot, X_ddot = minimum_jerk(start, goal, final_time, t)
-    tau = model.inverse_dynamics(X, X_dot, X_ddot, mc)
-    psi_2 = system.costates_from_torques(X, tau, mc)
-    y = np.zeros((system.n_y, t.size))
-    y[0:3], y[3:6], y[9:12] = X, X_dot, psi_2
-    f = system.fun(y, mc)          # psi_1 = 0 here: f[9:12] = -d(psi_2^T X_ddot)/dX_dot
-    y[6:9] = f[9:12] - np.gradient(psi_2, t, axis=1, edge_order=2)
-    f = system.fun(y, mc)
-    mu_dot = f[N_CORE:]
-    y[N_CORE:, 1:] = np.cumsum(0.5 * (mu_dot[:, 1:] + mu_dot[:, :-1]) * np.diff(t), axis=1)
-    return y
 
 
 def boundary_conditions(ya, yb, start, goal, free):
@@ -366,204 +277,4 @@ def active_set(system, start, goal, t, y, mc, free, options, deadline, *, balanc
     result.status = 'active_set'
     result.message = (f'the counterweight active set did not settle within '
                       f'{options.max_active_set_iterations} solves')
-    return result
-
-
-def rescale_time(sol, final_time):
-    """
-    Stretch a solution of another motion time to `final_time`: a continuation guess.
-
-    Positions and co-states keep their values at equal fractions of the motion; velocities
-    scale with the inverse of the time.
-
-    Returns
-    -------
-    t : ndarray, shape (m,)
-    y : ndarray, shape (12 + n, m)
-
-    """
-    ratio = sol.x[-1] / final_time
-    y = sol.y.copy()
-    y[3:6] *= ratio
-    return sol.x / ratio, y
-
-
-def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed=None,
-                    mc_max=np.inf):
-    """
-    Solve the optimal-control problem in fixed or balanced mode, robustly.
-
-    The first attempt starts from `initial_guess` at `final_time` with a mesh of at most
-    `ATTEMPT_NODES` nodes. If it fails, in balanced mode `descend_masses` follows, then
-    continuations in the motion time: the problem is solved for a shorter (or longer)
-    motion, whose solution, stretched by `rescale_time`, starts the next step of the
-    `CONTINUATION_LADDERS` towards `final_time`. A last direct attempt may use the full
-    ``options.max_nodes``. All of it stops at the time budget.
-
-    Parameters
-    ----------
-    system : CanonicalSystem
-        The canonical equations and their Jacobians.
-    model : RobotModel
-        The robot's dynamics, for the initial guess.
-    start, goal : ndarray, shape (3,)
-        Rest positions at the ends of the motion.
-    final_time : float
-        Motion time tf.
-    options : SolverOptions
-        Tolerances, mesh limits and the time budget.
-    mc_fixed : ndarray, shape (n,), optional
-        Counterweights held fixed (fixed mode). None: balanced mode, 0 <= mc <= mc_max.
-    mc_max : float
-        Upper counterweight bound of the balanced mode, kg.
-
-    Returns
-    -------
-    BVPSolution
-        Of the successful or, on failure, the first attempt; ``status`` is 'success' only if
-        the BVP converged and, in balanced mode, the active set satisfies the KKT conditions.
-
-    """
-    deadline = time.perf_counter() + options.time_budget
-    balanced = mc_fixed is None
-    attempt_nodes = min(ATTEMPT_NODES, options.max_nodes)
-
-    def from_guess(tf, max_nodes=attempt_nodes):
-        t = np.linspace(0.0, tf, options.initial_nodes)
-        if balanced:
-            mc, at_bound = best_counterweights(model, *minimum_jerk(start, goal, tf, t), t,
-                                               mc_max)
-        else:
-            mc, at_bound = np.asarray(mc_fixed, dtype=float), np.ones(system.n_cables, bool)
-        y = initial_guess(system, model, start, goal, tf, mc, t)
-        return active_set(system, start, goal, t, y, mc, ~at_bound, options, deadline,
-                          balanced=balanced, mc_max=mc_max, max_nodes=max_nodes)
-
-    def by_time_continuation(ladder):
-        result = from_guess(ladder[0] * final_time)
-        for fraction in ladder[1:]:
-            if result.status != 'success':
-                break
-            t, y = rescale_time(result.sol, fraction * final_time)
-            step = active_set(system, start, goal, t, y, result.mc, result.free, options,
-                              deadline, balanced=balanced, mc_max=mc_max,
-                              max_nodes=attempt_nodes)
-            step.iterations += result.iterations
-            result = step
-        return result
-
-    attempts = [from_guess]
-    if balanced:
-        attempts.append(lambda: descend_masses(system, model, start, goal, final_time,
-                                               options, deadline, mc_max, attempt_nodes))
-    attempts += [lambda ladder=ladder: by_time_continuation(ladder)
-                 for ladder in CONTINUATION_LADDERS]
-    if options.max_nodes > attempt_nodes:
-        attempts.append(lambda: from_guess(final_time, options.max_nodes))
-    first, iterations = None, 0
-    for attempt in attempts:
-        result = attempt(final_time) if attempt is from_guess else attempt()
-        iterations += result.iterations
-        if result.status == 'success':
-            result.iterations = iterations
-            return result
-        first = first or result
-        if time.perf_counter() > deadline:
-            break
-    if time.perf_counter() > deadline and first.status != 'time_budget':
-        first.status = 'time_budget'
-        first.message = budget_message(options, f' (first attempt: {first.message})')
-    first.iterations = iterations
-    return first
-
-
-class _DescentFailed(Exception):
-    """A fixed-mode solve of `descend_masses` failed; carries its BVPSolution."""
-
-    def __init__(self, result):
-        super().__init__(result.status)
-        self.result = result
-
-
-def descend_masses(system, model, start, goal, final_time, options, deadline, mc_max,
-                   max_nodes):
-    """
-    Find the balanced optimum by minimising J(mc) over fixed-mode solves, then polish it.
-
-    The fallback of the balanced mode when the simultaneous BVP does not converge from the
-    initial guess (typically long, slow motions, whose best counterweights are far from those
-    that suit the minimum-jerk motion): each fixed-mode solve gives J (eq. 32) and its exact
-    gradient dJ/dmc = -mu(tf) (eq. 36), so L-BFGS-B with the bounds 0 <= mc <= mc_max finds
-    the optimal masses; every solve starts from the previous one. The simultaneous BVP,
-    started from the last solution, then settles the optimum and its active set exactly.
-
-    Parameters
-    ----------
-    system : CanonicalSystem
-        The canonical equations and their Jacobians.
-    model : RobotModel
-        The robot's dynamics, for the initial guess.
-    start, goal : ndarray, shape (3,)
-        Rest positions at the ends of the motion.
-    final_time : float
-        Motion time tf.
-    options : SolverOptions
-        Tolerances and the KKT tolerance.
-    deadline : float
-        time.perf_counter() value after which the solve is abandoned.
-    mc_max : float
-        Upper counterweight bound, kg.
-    max_nodes : int
-        Mesh limit of each solve.
-
-    Returns
-    -------
-    BVPSolution
-
-    """
-    n = system.n_cables
-    t = np.linspace(0.0, final_time, options.initial_nodes)
-    mc0, _ = best_counterweights(model, *minimum_jerk(start, goal, final_time, t), t, mc_max)
-    # the descent only has to bring the masses near the optimum: coarser solves suffice
-    coarse = replace(options, tol=max(options.tol, DESCENT_TOL))
-    # the first fixed-mode solve may need the continuations of solve_balancing itself
-    remaining = deadline - time.perf_counter()
-    if remaining <= 0.0:
-        return BVPSolution('time_budget', budget_message(options), None, mc0,
-                           np.zeros(n, bool), 0, 0)
-    first = solve_balancing(system, model, start, goal, final_time,
-                            replace(coarse, time_budget=remaining), mc_fixed=mc0)
-    if first.status != 'success':
-        return first
-    last = {'t': first.sol.x, 'y': first.sol.y, 'iterations': first.iterations}
-
-    def J_and_gradient(mc):
-        result = solve_fixed_set(system, start, goal, last['t'], last['y'], mc,
-                                 np.zeros(n, bool), coarse, deadline, max_nodes=max_nodes)
-        last['iterations'] += result.iterations
-        if result.status == 'success':
-            J = objective(system, result.sol.sol, mc, result.sol.x)
-            last.update(t=result.sol.x, y=result.sol.y, mc=mc.copy(), J=J)
-            return J, -result.sol.y[N_CORE:, -1]
-        if result.status == 'time_budget' or 'mc' not in last:
-            raise _DescentFailed(result)
-        # A step too far for the BVP: a smooth penalty rising away from the last solved
-        # masses makes the line search step back towards them.
-        scale = max(last['J'], 1.0)
-        d = mc - last['mc']
-        return scale * (1.0 + d @ d), 2.0 * scale * d
-
-    upper = mc_max if np.isfinite(mc_max) else None
-    try:
-        found = minimize(J_and_gradient, mc0, jac=True, method='L-BFGS-B',
-                         bounds=[(0.0, upper)] * n,
-                         options={'maxiter': DESCENT_ITERATIONS, 'gtol': options.kkt_tol})
-    except _DescentFailed as failure:
-        failure.result.iterations = last['iterations']
-        return failure.result
-    mc = np.clip(found.x, 0.0, mc_max)
-    result = active_set(system, start, goal, last['t'], last['y'], mc,
-                        (mc > 0.0) & (mc < mc_max), options, deadline, balanced=True,
-                        mc_max=mc_max, max_nodes=max_nodes)
-    result.iterations += last['iterations']
     return result

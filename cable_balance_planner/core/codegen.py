@@ -24,7 +24,8 @@ import casadi as ca
 
 _LOG = logging.getLogger(__name__)
 # -O2 costs ~5 s of compilation once per cache entry and runs ~25 % faster than -O1.
-_CFLAGS = ('-O2', '-shared', '-fPIC')
+_CFLAGS = ('-O2',)
+_LINK_FLAGS = ('-shared', '-fPIC')
 
 
 def cache_dir():
@@ -40,7 +41,7 @@ def jit_enabled():
     return os.environ.get('CABLE_BALANCE_PLANNER_JIT', '1') != '0'
 
 
-def compile_functions(functions, name):
+def compile_functions(functions, name, cflags=_CFLAGS):
     """
     Return `functions` compiled to C, or unchanged when that is not possible.
 
@@ -50,6 +51,8 @@ def compile_functions(functions, name):
         Functions with distinct names.
     name : str
         Prefix of the generated file names.
+    cflags : tuple of str
+        Optimisation flags (``-shared -fPIC`` are added).
 
     Returns
     -------
@@ -68,12 +71,13 @@ def compile_functions(functions, name):
     for f in functions:
         generator.add(f)
     source = generator.dump()
-    key = hashlib.sha256('\n'.join([source, ca.__version__, compiler, *_CFLAGS])
+    cflags = tuple(cflags) + tuple(f for f in _LINK_FLAGS if f not in cflags)
+    key = hashlib.sha256('\n'.join([source, ca.__version__, compiler, *cflags])
                          .encode()).hexdigest()[:16]
     library = os.path.join(cache_dir(), f'{name}_{key}.so')
     try:
         if not os.path.exists(library):
-            _build(compiler, source, library)
+            _build(compiler, source, library, cflags)
         return {f.name(): ca.external(f.name(), library) for f in functions}
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         _LOG.warning('compiling the model failed (%s); evaluating it in CasADi (slower)',
@@ -81,7 +85,7 @@ def compile_functions(functions, name):
         return originals
 
 
-def _build(compiler, source, library):
+def _build(compiler, source, library, cflags):
     """Compile `source` into `library` atomically (safe against concurrent builders)."""
     os.makedirs(os.path.dirname(library), exist_ok=True)
     _LOG.info('compiling the model to %s (once)', library)
@@ -90,6 +94,6 @@ def _build(compiler, source, library):
         with open(c_file, 'w') as stream:
             stream.write(source)
         tmp_library = os.path.join(tmp, 'model.so')
-        subprocess.run([compiler, *_CFLAGS, '-o', tmp_library, c_file], check=True,
+        subprocess.run([compiler, *cflags, '-o', tmp_library, c_file], check=True,
                        capture_output=True, timeout=600)
         os.replace(tmp_library, library)

@@ -1,11 +1,14 @@
-"""`plan`: the one-shot entry point of the ROS-free core."""
+"""`plan` and `fastest_time`: the one-shot entry points of the ROS-free core."""
 
 import math
 import time
 
 import numpy as np
 
-from .bvp import solve_balancing, SolverOptions
+from .bvp import SolverOptions
+from .continuation import solve_balancing, solve_with_limits
+from .guess import minimum_jerk
+from .limit_check import check_limits, dense_times, violation_message
 from .model import RobotModel
 from .pmp import CanonicalSystem, N_CORE
 from .result import minimum_tensions, objective, PlanResult
@@ -60,7 +63,9 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     Plan an optimal point-to-point motion, with optimal counterweights in balanced mode.
 
     Minimises J = integral_0^tf sum(tau_i^2) dt (eq. 32) between rest at `start` and rest
-    at `goal` by the indirect method (eqs. 23-37).
+    at `goal` by the indirect method (eqs. 23-37), keeping the robot's limits (cable
+    tensions within [T_min, T_max], torques within +-tau_max, z >= min_height) along the
+    whole motion.
 
     Parameters
     ----------
@@ -74,16 +79,18 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     counterweights : array_like, shape (n,), optional
         kg, fixed mode only.
     robot : RobotParameters, optional
-        Default: the paper's robot (Table 1).
+        Default: the paper's robot (Table 1) with the default limits.
     compare : bool
-        Also solve the same task unbalanced (all mc = 0) for `objective_unbalanced`.
+        Also solve the same task unbalanced (all mc = 0, same limits) for
+        `objective_unbalanced`, within what is left of the time budget.
     **solver_options
         Fields of `SolverOptions` (tol, bc_tol, max_nodes, initial_nodes, time_budget, ...).
 
     Returns
     -------
     PlanResult
-        ``success`` False with a ``status`` word and ``message`` if the solver failed.
+        ``success`` False with a ``status`` word ('infeasible' when no motion keeps the
+        limits) and ``message`` if the solver failed.
 
     Raises
     ------
@@ -92,23 +99,36 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
         the wrong length, an unknown option.
 
     """
+    t0 = time.perf_counter()
     robot = paper_robot() if robot is None else robot
-    unknown = set(solver_options) - set(SolverOptions.__dataclass_fields__)
-    if unknown:
-        raise ValueError(f'unknown solver option(s): {", ".join(sorted(unknown))}')
-    options = SolverOptions(**solver_options)
+    options = make_options(solver_options)
     start, goal, final_time, mc = check_request(robot, start, goal, final_time, mode,
                                                 counterweights)
+    deadline = t0 + options.time_budget
     system, model = CanonicalSystem(robot), RobotModel(robot)
-    result = _solve(system, model, start, goal, final_time, mode, mc, options)
+    result = solve_plan(system, model, start, goal, final_time, mode, mc, options, deadline)
     if compare and result.success:
-        compare_unbalanced(result, options)
+        t1 = time.perf_counter()
+        compare_unbalanced(result, options, deadline)
+        result.compare_time_ms = (time.perf_counter() - t1) * 1e3
+    result.solve_time_ms = (time.perf_counter() - t0) * 1e3
     return result
 
 
-def compare_unbalanced(result, options):
+def make_options(solver_options):
+    """Return SolverOptions from keyword options; unknown names are a ValueError."""
+    unknown = set(solver_options) - set(SolverOptions.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f'unknown solver option(s): {", ".join(sorted(unknown))}')
+    return SolverOptions(**solver_options)
+
+
+def compare_unbalanced(result, options, deadline=None):
     """
     Set ``result.objective_unbalanced``: J of the same task with all counterweights zero.
+
+    The comparison keeps the same limits; if no unbalanced motion keeps them,
+    ``objective_unbalanced`` stays None and ``unbalanced_status`` says why.
 
     Parameters
     ----------
@@ -116,37 +136,82 @@ def compare_unbalanced(result, options):
         A successful plan.
     options : SolverOptions
         Options of the reference solve.
+    deadline : float, optional
+        time.perf_counter() value at which the comparison gives up; default now +
+        ``options.time_budget``.
 
     Returns
     -------
     PlanResult
-        The unbalanced plan (`result` itself if it is one); ``objective_unbalanced`` is left
-        as it was if that plan failed.
+        The unbalanced plan (`result` itself if it is one).
 
     """
     if result.mode == 'fixed' and not np.any(result.counterweights):
         result.objective_unbalanced = result.objective
+        result.unbalanced_status = result.status
         return result
     robot = result.robot
-    reference = _solve(result._system, RobotModel(robot), result.start, result.goal,
-                       result.final_time, 'fixed', np.zeros(robot.n_cables), options)
+    if deadline is None:
+        deadline = time.perf_counter() + options.time_budget
+    reference = solve_plan(CanonicalSystem(robot), RobotModel(robot), result.start,
+                           result.goal, result.final_time, 'fixed', np.zeros(robot.n_cables),
+                           options, deadline)
+    result.unbalanced_status = reference.status
     if reference.success:
         result.objective_unbalanced = reference.objective
     return reference
 
 
-def _solve(system, model, start, goal, final_time, mode, mc, options):
+def solve_plan(system, model, start, goal, final_time, mode, mc, options, deadline):
+    """
+    Solve one checked request within the limits of ``model.robot``; return a PlanResult.
+
+    The unconstrained optimum comes first (the paper's problem, fast); if it keeps every
+    limit on a dense sampling it is the answer. Otherwise the limits enter the control
+    (`continuation.solve_with_limits`), started from that optimum.
+    """
     robot = model.robot
-    t0 = time.perf_counter()
+    mc_max = robot.counterweight_max
     bvp = solve_balancing(system, model, start, goal, final_time, options, mc_fixed=mc,
-                          mc_max=robot.counterweight_max)
-    solve_time_ms = (time.perf_counter() - t0) * 1e3
-    result = PlanResult(success=bvp.status == 'success', status=bvp.status,
-                        message=bvp.message, mode=mode, start=start, goal=goal,
-                        final_time=final_time, robot=robot, counterweights=bvp.mc,
-                        solve_time_ms=solve_time_ms, iterations=bvp.iterations,
-                        nodes=bvp.nodes, _system=system)
-    if bvp.sol is None:
+                          mc_max=mc_max, deadline=deadline)
+    result = _result(bvp, system, model, start, goal, final_time, mode)
+    if result.success:
+        check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+        if check.feasible:
+            return _with_check(result, check)
+        J_ref, unconstrained = result.objective, check
+    else:
+        J_ref, unconstrained = _guess_objective(model, start, goal, final_time, mc), None
+    bvp, constrained_system = solve_with_limits(
+        robot, model, start, goal, final_time, options, deadline, J_ref, mc_fixed=mc,
+        mc_max=mc_max, guess=bvp if result.success else None)
+    constrained = _result(bvp, constrained_system, model, start, goal, final_time, mode)
+    constrained.constrained = True
+    if constrained.success:
+        check = check_limits(robot, constrained.evaluate(dense_times(constrained.mesh)))
+        if check.feasible:
+            return _with_check(constrained, check)
+        constrained.success, constrained.status = False, 'limits'
+        constrained.message = ('the solution with the limits still violates them: '
+                               + violation_message(check.worst))
+        return _with_check(constrained, check)
+    if unconstrained is not None and constrained.status != 'time_budget':
+        constrained.status = 'limits'
+        constrained.message = (f'no plan within the limits was found '
+                               f'({bvp.message}); the unconstrained optimum: '
+                               + violation_message(unconstrained.worst))
+    return constrained
+
+
+def _result(bvp, system, model, start, goal, final_time, mode):
+    """Build the PlanResult of one BVPSolution (objective and tensions when successful)."""
+    robot = model.robot
+    success = bvp.status == 'success'
+    result = PlanResult(success=success, status=bvp.status, message=bvp.message, mode=mode,
+                        start=start, goal=goal, final_time=final_time, robot=robot,
+                        counterweights=_clip_masses(bvp.mc, robot) if success else None,
+                        iterations=bvp.iterations, nodes=bvp.nodes, _system=system)
+    if bvp.sol is None or not success:
         return result
     sol = bvp.sol
     result.sol, result.mesh = sol.sol, sol.x
@@ -154,10 +219,33 @@ def _solve(system, model, start, goal, final_time, mode, mc, options):
     result.dJ_dmc = -sol.y[N_CORE:, -1]
     if mode == 'balanced':
         result.active_bounds = [int(i) for i in np.flatnonzero(~bvp.free)]
-    if not result.success:
-        return result
-    result.objective = objective(system, sol.sol, bvp.mc, sol.x)
-    result.min_tension, result.min_tension_time = minimum_tensions(system, sol.sol, bvp.mc,
-                                                                   sol.x)
+    mc = result.counterweights
+    result.objective = objective(system, sol.sol, mc, sol.x)
+    result.min_tension, result.min_tension_time = minimum_tensions(system, sol.sol, mc, sol.x)
     result.tension_feasible = bool(np.all(result.min_tension >= robot.min_tension))
     return result
+
+
+def _clip_masses(mc, robot):
+    """Masses exactly within 0 <= mc <= mc_max (a BVP parameter may end at -1e-17)."""
+    return np.clip(np.asarray(mc, dtype=float), 0.0, robot.counterweight_max)
+
+
+def _with_check(result, check):
+    """Attach the dense limit check to a result."""
+    result.limit_check = check
+    result.limits_feasible = bool(check.feasible)
+    result.active_limits = check.active_limits
+    result.max_abs_torque = check.max_abs_torque
+    result.max_tension = check.max_tension_per_cable
+    return result
+
+
+def _guess_objective(model, start, goal, final_time, mc):
+    """J of the minimum-jerk motion (inverse dynamics): a scale for the barrier weight."""
+    t = np.linspace(0.0, final_time, 41)
+    n = model.robot.n_cables
+    tau = model.inverse_dynamics(*minimum_jerk(start, goal, final_time, t),
+                                 np.zeros(n) if mc is None else mc)
+    power = np.sum(tau ** 2, axis=0)
+    return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))

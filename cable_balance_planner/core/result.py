@@ -114,7 +114,7 @@ class PlanResult:
     success : bool
     status : str
         'success' or a failure word ('time_budget', 'max_nodes', 'singular_jacobian',
-        'boundary_conditions', 'diverged', 'active_set').
+        'boundary_conditions', 'diverged', 'active_set', 'infeasible', 'limits').
     message : str
     mode : str
         'balanced' or 'fixed'.
@@ -124,8 +124,8 @@ class PlanResult:
         J, eq. (32), (N m)^2 s; NaN when the solve failed.
     objective_unbalanced : float or None
         J of the same task with all counterweights zero; None if not computed.
-    counterweights : ndarray, shape (n,)
-        kg.
+    counterweights : ndarray, shape (n,) or None
+        kg, exactly within their bounds; None when the plan failed.
     active_bounds : list of int
         Counterweights held at a bound (balanced mode).
     dJ_dmc : ndarray, shape (n,)
@@ -134,7 +134,24 @@ class PlanResult:
         Smallest tension of each cable (N) and its time (s).
     tension_feasible : bool
         Every tension >= robot.min_tension over the whole motion.
+    limits_feasible : bool
+        Every limit of the robot (tensions, torques, floor) holds on a dense sampling.
+    active_limits : list of dict
+        {limit, cable, t_start, t_end}: where a limit is active.
+    max_abs_torque, max_tension : ndarray, shape (n,)
+        Largest |tau_i| (N m) and largest tension (N) of each cable.
+    constrained : bool
+        True when the limits entered the control law (some limit was active).
+    fastest_feasible_time : float or None
+        For an infeasible request: the smallest tf within the limits, when found.
+    unbalanced_status : str or None
+        Status of the unbalanced comparison, when made.
+    optimality_check : dict
+        What was checked before ``success`` (see `planner.plan`).
     solve_time_ms : float
+        The whole call, the comparison included.
+    compare_time_ms : float
+        The unbalanced comparison's part of it.
     iterations, nodes : int
         solve_bvp iterations (summed over the active set) and final mesh size.
     max_residual : float
@@ -159,7 +176,17 @@ class PlanResult:
     min_tension: np.ndarray = None
     min_tension_time: np.ndarray = None
     tension_feasible: bool = False
+    limits_feasible: bool = False
+    active_limits: list = field(default_factory=list)
+    max_abs_torque: np.ndarray = None
+    max_tension: np.ndarray = None
+    constrained: bool = False
+    fastest_feasible_time: object = None
+    unbalanced_status: object = None
+    optimality_check: dict = field(default_factory=dict)
+    limit_check: object = field(default=None, repr=False)
     solve_time_ms: float = 0.0
+    compare_time_ms: float = 0.0
     iterations: int = 0
     nodes: int = 0
     max_residual: float = float('nan')
