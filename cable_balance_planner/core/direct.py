@@ -1,0 +1,787 @@
+"""
+Coarse direct solution of the optimal-control problem: guess, feasibility and minimum time.
+
+The indirect method (`bvp.py`) is precise and fast where it converges, but its basin of
+convergence is small. This module solves the same problem - minimise J = integral tau^T tau
+(eq. 32) between rest points, in fixed or balanced mode, with the robot's tension, torque and
+floor limits - by a direct method with few intervals and IPOPT's globalisation, so that it
+converges from a minimum-jerk guess where the indirect method does not. Its result is
+
+- a guess for the indirect method: states, co-states estimated from the multipliers of the
+  discretised dynamics, mu and the masses (`CoarseSolution.state` gives y in the layout of
+  `pmp.py`);
+- a feasibility test: when no motion within the limits exists, a least-violation solve
+  names the worst violation (limit, cable, time, value);
+- a minimum-time estimate (`fastest_coarse_time`).
+
+Discretisation: trapezoidal collocation on a uniform mesh in normalised time s = t / tf,
+with X, W = tf X_dot, B = tf^2 X_ddot and tau at the nodes and the equation of motion
+M_t X_ddot + N_t + G_t = -J^T tau (eq. 18) imposed implicitly at every node. Trapezoidal
+rather than Hermite-Simpson because its KKT conditions are a consistent discretisation of
+the co-state equations: the multiplier of the defect of interval k is, up to sign and
+scale, the co-state at the interval's midpoint, with no extra algebra and no oscillation;
+its O(h^2) error in J (about 0.2 % with 30 intervals on the paper's paths) is what a guess
+needs, and the indirect solver makes the result exact. The limits hold at the nodes:
+T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i and z >= min_height.
+
+Each NLP is built once per (number of cables, intervals, free or fixed time, tension rows
+or not, elastic or not) and cached; everything task-specific (start, goal, tf, the robot's
+parameters theta, the limit values, the fixed masses) enters as NLP parameters or bounds,
+so that a solve costs only IPOPT's iterations.
+"""
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from .bvp import best_counterweights, minimum_jerk
+from .dynamics import (cable_jacobian, cable_tensions, generalized_force, robot_theta,
+                       symbolic_robot)
+from .model import RobotModel
+
+STATUSES = ('success', 'infeasible', 'failed')
+# Largest limit violation (in units of the scales below) that still counts as feasible in
+# the least-violation solve.
+FEASIBILITY_TOL = 1e-5
+# Penalty weight of the L1 violation against J / J_scale in the least-violation solve.
+ELASTIC_WEIGHT = 1e3
+# Weight of J / J_scale against tf / tf_ref in the minimum-time NLP (regularises the
+# torques, which are otherwise not unique on a minimum-time arc).
+MIN_TIME_REGULARISATION = 1e-4
+# IPOPT return statuses that mean "no feasible point was found".
+_INFEASIBLE = ('Infeasible_Problem_Detected', 'Restoration_Failed',
+               'Error_In_Step_Computation')
+_LIMIT_UNITS = {'min_tension': 'N', 'max_tension': 'N', 'max_torque': 'N m',
+                'min_height': 'm'}
+
+
+@dataclass
+class Violation:
+    """
+    The worst limit violation of the least-violation motion of an infeasible request.
+
+    Attributes
+    ----------
+    limit : str
+        'min_tension', 'max_tension', 'max_torque' or 'min_height'.
+    cable : int or None
+        0-based cable index (None for the floor).
+    time : float
+        Time of the violation, s.
+    value : float
+        What the motion would need there: the tension (N), the torque (N m) or the height z
+        (m).
+    bound : float
+        The limit it breaks, in the same unit.
+
+    """
+
+    limit: str
+    cable: object
+    time: float
+    value: float
+    bound: float
+
+    def message(self):
+        """Return a one-line description, e.g. 'cable 2 would need -3.1 N at t = 0.12 s ...'."""
+        unit = _LIMIT_UNITS[self.limit]
+        if self.limit == 'min_height':
+            return (f'the motion would need to go down to z = {self.value:.3g} m at '
+                    f't = {self.time:.3g} s with min_height = {self.bound:g} m')
+        name = {'min_tension': 'T_min', 'max_tension': 'T_max',
+                'max_torque': 'tau_max'}[self.limit]
+        value = abs(self.value) if self.limit == 'max_torque' else self.value
+        what = 'a torque of ' if self.limit == 'max_torque' else ''
+        return (f'cable {self.cable + 1} would need {what}{value:.3g} {unit} at '
+                f't = {self.time:.3g} s with {name} = {self.bound:g} {unit}')
+
+
+@dataclass
+class CoarseSolution:
+    """
+    Result of `solve_coarse`; arrays have one column per mesh node (scipy's layout).
+
+    Attributes
+    ----------
+    status : str
+        'success' (converged within the limits), 'infeasible' (no motion within the limits
+        in this tf: the arrays hold the least-violation motion and `violation` its worst
+        point) or 'failed' (IPOPT did not converge).
+    message : str
+    t : ndarray, shape (m,)
+    X, X_dot, X_ddot : ndarray, shape (3, m)
+    tau : ndarray, shape (n, m)
+    mc : ndarray, shape (n,)
+    objective : float
+        J = integral tau^T tau dt (trapezoidal rule on the nodes), (N m)^2 s.
+    psi_1, psi_2 : ndarray, shape (3, m)
+        Co-state estimates (eqs. 24-25, psi = dJ/dx), from the dynamics multipliers.
+    mu : ndarray, shape (n, m)
+        Estimate of mu(t) = -integral_0^t dH/dmc (eq. 36); mu(tf) = -dJ/dmc.
+    violation : Violation or None
+        Worst violation of an infeasible result.
+    iterations : int
+        IPOPT iterations of all solves of the call.
+    solve_time_ms : float
+        Wall-clock time of the whole call.
+    attempts : list of str
+        What was tried, in order.
+
+    """
+
+    status: str
+    message: str
+    t: np.ndarray
+    X: np.ndarray
+    X_dot: np.ndarray
+    X_ddot: np.ndarray
+    tau: np.ndarray
+    mc: np.ndarray
+    objective: float
+    psi_1: np.ndarray
+    psi_2: np.ndarray
+    mu: np.ndarray
+    violation: object = None
+    iterations: int = 0
+    solve_time_ms: float = 0.0
+    attempts: list = field(default_factory=list)
+
+    @property
+    def success(self):
+        """Whether the status is 'success'."""
+        return self.status == 'success'
+
+    @property
+    def final_time(self):
+        """Motion time tf, s."""
+        return float(self.t[-1])
+
+    def state(self):
+        """
+        Return y = [X, X_dot, psi_1, psi_2, mu] at the nodes, the layout of `pmp.py`.
+
+        Returns
+        -------
+        ndarray, shape (12 + n, m)
+
+        """
+        return np.vstack([self.X, self.X_dot, self.psi_1, self.psi_2, self.mu])
+
+
+@dataclass
+class FastestTime:
+    """
+    Result of `fastest_coarse_time`.
+
+    Attributes
+    ----------
+    status : str
+        'success', 'unbounded' (no finite limit: any tf is feasible), 'infeasible' (no tf
+        is; e.g. a goal that cannot be held at rest within the limits) or 'failed'.
+    message : str
+    final_time : float
+        The coarse fastest feasible tf, s (NaN unless 'success').
+    solution : CoarseSolution or None
+        The minimum-time motion.
+    iterations : int
+    solve_time_ms : float
+
+    """
+
+    status: str
+    message: str
+    final_time: float
+    solution: object = None
+    iterations: int = 0
+    solve_time_ms: float = 0.0
+
+
+# ---------------------------------------------------------------------------------------
+# NLP construction, once per structure
+
+
+class _Layout:
+    """Index bookkeeping of the decision vector and the constraint rows of one NLP."""
+
+    def __init__(self, n, intervals, free_time, tension_rows, elastic):
+        self.n, self.N, self.m = n, intervals, intervals + 1
+        self.free_time, self.tension_rows, self.elastic = free_time, tension_rows, elastic
+        self.per_node = 9 + n                      # X, W = tf X_dot, B = tf^2 X_ddot, tau
+        self.n_traj = self.m * self.per_node
+        self.i_mc = self.n_traj
+        self.i_tf = self.i_mc + n                  # the time scale, only if free_time
+        self.i_slack = self.i_tf + (1 if free_time else 0)
+        # slacks of the elastic variant, per node: tension lo, hi, torque lo, hi, floor
+        self.per_node_slack = 4 * n + 1 if elastic else 0
+        self.n_x = self.i_slack + self.m * self.per_node_slack
+        self.i_motion = 6 * intervals              # first row of the equation of motion
+        self.i_limits = self.i_motion + 3 * self.m
+        self.per_node_limits = 4 * n + 1 if elastic else (n if tension_rows else 0)
+        self.n_g = self.i_limits + self.m * self.per_node_limits
+
+    def node(self, k):
+        """Slices of X, W, B, tau of node k in the decision vector."""
+        o = k * self.per_node
+        return (slice(o, o + 3), slice(o + 3, o + 6), slice(o + 6, o + 9),
+                slice(o + 9, o + 9 + self.n))
+
+    def row_nodes(self):
+        """Node index of every constraint row (-1 for the defects, which hold no mc)."""
+        rows = np.full(self.n_g, -1)
+        rows[self.i_motion:self.i_limits] = np.repeat(np.arange(self.m), 3)
+        rows[self.i_limits:] = np.repeat(np.arange(self.m), self.per_node_limits)
+        return rows
+
+
+def trapezoid_weights(m):
+    """Trapezoidal weights of m uniform nodes on [0, 1]."""
+    w = np.full(m, 1.0 / (m - 1))
+    w[0] = w[-1] = 0.5 / (m - 1)
+    return w
+
+
+@lru_cache(maxsize=None)
+def _problem(n, intervals, free_time, tension_rows, elastic):
+    """
+    Return the symbolic NLP of one structure: (layout, nlp dict, dg/dmc function).
+
+    NLP parameters p = [theta (3 n + 5), tf] (tf_ref when `free_time`: tf = x_tf tf_ref).
+    Constraint rows, in order: the X and W defects of every interval (6 each), the
+    equation of motion at every node (3), then per node the tension rows (n) if
+    `tension_rows`, or, in the elastic variant, tension lo, tension hi, torque lo, torque
+    hi (n each) and the floor (1), each with its slack. The objective is J / J_scale with
+    J_scale = tf (r m g)^2 (plus the L1 penalty of the slacks, or tf / tf_ref for the
+    minimum time).
+    """
+    lay = _Layout(n, intervals, free_time, tension_rows, elastic)
+    robot, theta = symbolic_robot(n)
+    Xs, Vs, As = ca.SX.sym('X', 3), ca.SX.sym('V', 3), ca.SX.sym('A', 3)
+    taus, mcs = ca.SX.sym('tau', n), ca.SX.sym('mc', n)
+    J = cable_jacobian(Xs, robot)
+    f_motion = ca.Function('motion', [Xs, Vs, As, taus, mcs, theta],
+                           [generalized_force(Xs, Vs, As, mcs, robot) + J.T @ taus])
+    f_tension = ca.Function('tension', [Xs, Vs, As, taus, mcs, theta],
+                            [cable_tensions(Xs, Vs, As, taus, mcs, robot)])
+    tau_s = robot.pulley_radius * robot.mass * robot.gravity
+    force_s = robot.mass * robot.gravity
+    p_time = ca.SX.sym('tf')
+    p = ca.vertcat(theta, p_time)
+    x = ca.SX.sym('x', lay.n_x)
+    mc = x[lay.i_mc:lay.i_mc + n]
+    tf = x[lay.i_tf] * p_time if free_time else p_time
+    h = 1.0 / intervals
+    w = trapezoid_weights(lay.m)
+    defects, motion, limits = [], [], []
+    cost = 0
+    for k in range(lay.m):
+        sX, sW, sB, sT = lay.node(k)
+        X, W, B, tau_n = x[sX], x[sW], x[sB], x[sT]
+        V, A, tau = W / tf, B / tf ** 2, tau_n * tau_s
+        motion.append(f_motion(X, V, A, tau, mc, theta) / tau_s)
+        cost += w[k] * ca.sumsqr(tau_n)
+        if elastic:
+            T = f_tension(X, V, A, tau, mc, theta) / force_s
+            o = lay.i_slack + k * lay.per_node_slack
+            s = [x[o + i * n:o + (i + 1) * n] for i in range(4)]
+            limits += [T + s[0], T - s[1], tau_n + s[2], tau_n - s[3], X[2] + x[o + 4 * n]]
+        elif tension_rows:
+            limits.append(f_tension(X, V, A, tau, mc, theta) / force_s)
+        if k < intervals:
+            nX, nW, nB, _ = lay.node(k + 1)
+            defects += [x[nX] - X - h / 2.0 * (W + x[nW]), x[nW] - W - h / 2.0 * (B + x[nB])]
+    g = ca.vertcat(*defects, *motion, *limits)
+    if free_time:
+        f = x[lay.i_tf] * (1.0 + MIN_TIME_REGULARISATION * cost)
+    elif elastic:
+        f = cost + ELASTIC_WEIGHT * ca.sum1(x[lay.i_slack:])
+    else:
+        f = cost
+    dg_dmc = ca.Function('dg_dmc', [x, p], [ca.jacobian(g, mc)])
+    return lay, {'x': x, 'p': p, 'f': f, 'g': g}, dg_dmc
+
+
+class _DeadlineCallback(ca.Callback):
+    """IPOPT iteration callback that stops the solve when ``self.deadline`` has passed."""
+
+    def __init__(self, name, n_x, n_g, n_p):
+        ca.Callback.__init__(self)
+        self.deadline = None
+        self._sizes = {'x': n_x, 'f': 1, 'g': n_g, 'lam_x': n_x, 'lam_g': n_g, 'lam_p': n_p}
+        self.construct(name, {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return 'ret'
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg):  # noqa: A003 (the name CasADi calls)
+        late = self.deadline is not None and time.perf_counter() > self.deadline
+        return [1 if late else 0]
+
+
+@lru_cache(maxsize=32)
+def _solver(key, max_iter, tol):
+    """IPOPT solver of structure `key` with these options, and its deadline callback."""
+    lay, nlp, _ = _problem(*key)
+    callback = _DeadlineCallback(f'coarse_deadline_{abs(hash((key, max_iter, tol)))}',
+                                 lay.n_x, lay.n_g, nlp['p'].shape[0])
+    options = {'print_time': False, 'ipopt.sb': 'yes', 'ipopt.print_level': 0,
+               'ipopt.max_iter': int(max_iter), 'ipopt.tol': float(tol),
+               'ipopt.acceptable_tol': max(10.0 * float(tol), 1e-6),
+               'ipopt.mu_strategy': 'adaptive', 'iteration_callback': callback}
+    return ca.nlpsol('coarse', 'ipopt', nlp, options), callback
+
+
+# ---------------------------------------------------------------------------------------
+# One request
+
+
+class _Task:
+    """One request: robot numbers, boundary points, limits and the bounds of an NLP."""
+
+    def __init__(self, robot, start, goal, mc_fixed, intervals, limits):
+        self.robot, self.n = robot, robot.n_cables
+        self.model = RobotModel(robot)
+        self.start = _point(start, 'start')
+        self.goal = _point(goal, 'goal')
+        self.mc_fixed = None
+        if mc_fixed is not None:
+            mc = np.asarray(mc_fixed, dtype=float).reshape(-1)
+            if mc.shape != (self.n,) or not np.all(np.isfinite(mc)) or np.any(mc < 0.0):
+                raise ValueError(f'mc_fixed must be {self.n} finite masses >= 0 kg, got '
+                                 f'{np.asarray(mc_fixed).tolist()}')
+            self.mc_fixed = mc
+        if isinstance(intervals, bool) or int(intervals) != intervals or intervals < 2:
+            raise ValueError(f'intervals must be an integer >= 2, got {intervals}')
+        self.intervals = int(intervals)
+        self.theta = robot_theta(robot).ravel()
+        self.tau_s = robot.pulley_radius * robot.mass * robot.gravity
+        self.force_s = robot.mass * robot.gravity
+        if limits:
+            self.t_min, self.t_max = robot.min_tension, robot.max_tension
+            self.tau_max, self.z_min = robot.tau_max, robot.min_height
+        else:
+            self.t_min, self.t_max = -math.inf, math.inf
+            self.tau_max, self.z_min = np.full(self.n, math.inf), -math.inf
+        self.tension_rows = bool(math.isfinite(self.t_min) or math.isfinite(self.t_max))
+        self.has_limits = bool(self.tension_rows or np.any(np.isfinite(self.tau_max))
+                               or math.isfinite(self.z_min))
+
+    @property
+    def balanced(self):
+        return self.mc_fixed is None
+
+    def mc_bounds(self):
+        if self.mc_fixed is not None:
+            return self.mc_fixed, self.mc_fixed
+        return np.zeros(self.n), np.full(self.n, self.robot.counterweight_max)
+
+    def key(self, free_time=False, elastic=False):
+        return (self.n, self.intervals, free_time, self.tension_rows and not elastic, elastic)
+
+    def bounds(self, lay, relaxed=False):
+        """Return lbx, ubx, lbg, ubg of the NLP of layout `lay` (relaxed: no limits)."""
+        n, m = self.n, lay.m
+        lbx, ubx = np.full(lay.n_x, -np.inf), np.full(lay.n_x, np.inf)
+        soft = relaxed or lay.elastic
+        tau_lim = np.full(n, np.inf) if soft else self.tau_max / self.tau_s
+        for k in range(m):
+            sX, _, _, sT = lay.node(k)
+            lbx[sT], ubx[sT] = -tau_lim, tau_lim
+            lbx[sX.start + 2] = -np.inf if soft else self.z_min
+        for k, point in ((0, self.start), (m - 1, self.goal)):
+            sX, sW, _, _ = lay.node(k)
+            lbx[sX] = ubx[sX] = point
+            lbx[sW] = ubx[sW] = 0.0
+        lbx[lay.i_mc:lay.i_mc + n], ubx[lay.i_mc:lay.i_mc + n] = self.mc_bounds()
+        if lay.free_time:
+            lbx[lay.i_tf], ubx[lay.i_tf] = 1e-3, 1e3
+        lbx[lay.i_slack:] = 0.0
+        lbg, ubg = np.zeros(lay.n_g), np.zeros(lay.n_g)
+        lo, hi = lbg[lay.i_limits:], ubg[lay.i_limits:]
+        if lay.elastic:
+            inf = np.full(n, np.inf)
+            t_lo = np.full(n, self.t_min / self.force_s)
+            t_hi = np.full(n, self.t_max / self.force_s)
+            tau = self.tau_max / self.tau_s
+            lo[:] = np.tile(np.concatenate([t_lo, -inf, -tau, -inf, [self.z_min]]), m)
+            hi[:] = np.tile(np.concatenate([inf, t_hi, inf, tau, [np.inf]]), m)
+        elif lay.tension_rows:
+            lo[:] = -np.inf if relaxed else self.t_min / self.force_s
+            hi[:] = np.inf if relaxed else self.t_max / self.force_s
+        return lbx, ubx, lbg, ubg
+
+    def pack(self, lay, guess, mc, tf, tf_ref=None):
+        """Decision vector from a guess (t, X, X_dot, X_ddot, tau) on the mesh of `lay`."""
+        _, X, V, A, tau = _resample(guess, lay.m)
+        x0 = np.zeros(lay.n_x)
+        Z = np.vstack([X, tf * V, tf ** 2 * A, tau / self.tau_s])
+        x0[:lay.n_traj] = Z.T.ravel()
+        x0[lay.i_mc:lay.i_mc + self.n] = mc
+        if lay.free_time:
+            x0[lay.i_tf] = tf / tf_ref
+        return x0
+
+    def unpack(self, lay, x, tf):
+        """Return the node arrays X, X_dot, X_ddot, tau and mc of a decision vector."""
+        Z = x[:lay.n_traj].reshape(lay.m, lay.per_node).T
+        mc = np.clip(x[lay.i_mc:lay.i_mc + self.n], *self.mc_bounds())
+        return Z[0:3], Z[3:6] / tf, Z[6:9] / tf ** 2, Z[9:] * self.tau_s, mc
+
+    def violations(self, X, V, A, tau, mc):
+        """
+        Limit violations at the nodes, in units of m g (tension), r m g (torque) and m.
+
+        Returns
+        -------
+        dict
+            limit name -> ndarray (n, m) (or (1, m) for the floor), > 0 where violated.
+
+        """
+        T = self.model.cable_tensions(X, V, A, tau, mc)
+        with np.errstate(invalid='ignore'):
+            return {'min_tension': (self.t_min - T) / self.force_s,
+                    'max_tension': (T - self.t_max) / self.force_s,
+                    'max_torque': (np.abs(tau) - self.tau_max[:, None]) / self.tau_s,
+                    'min_height': (self.z_min - X[2:3])}, T
+
+    def worst_violation(self, t, X, V, A, tau, mc):
+        """Return (scaled size, Violation) of the largest violation at the nodes."""
+        table, T = self.violations(X, V, A, tau, mc)
+        best = (-np.inf, None)
+        for name, v in table.items():
+            v = np.where(np.isfinite(v), v, -np.inf)
+            i, k = np.unravel_index(np.argmax(v), v.shape)
+            if v[i, k] > best[0]:
+                if name == 'min_height':
+                    item = Violation(name, None, float(t[k]), float(X[2, k]), self.z_min)
+                elif name == 'max_torque':
+                    item = Violation(name, int(i), float(t[k]), float(tau[i, k]),
+                                     float(self.tau_max[i]))
+                else:
+                    bound = self.t_min if name == 'min_tension' else self.t_max
+                    item = Violation(name, int(i), float(t[k]), float(T[i, k]), bound)
+                best = (float(v[i, k]), item)
+        return best
+
+
+def _point(value, name):
+    try:
+        out = np.asarray(value, dtype=float).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be three numbers [x, y, z]') from None
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f'{name} must be finite')
+    return out
+
+
+def _minimum_jerk_guess(task, tf, mc, m):
+    """Minimum-jerk motion with inverse-dynamics torques at m uniform nodes."""
+    t = np.linspace(0.0, tf, m)
+    X, V, A = minimum_jerk(task.start, task.goal, tf, t)
+    return t, X, V, A, task.model.inverse_dynamics(X, V, A, mc)
+
+
+def _lowered_guess(task, tf, mc, m, depth):
+    """Return the minimum-jerk motion with a dip of `depth` m in z (a second start)."""
+    t, X, V, A, _ = _minimum_jerk_guess(task, tf, mc, m)
+    s = t / tf
+    # a dip with zero rate at both ends: depth * 16 s^2 (1 - s)^2
+    X, V, A = X.copy(), V.copy(), A.copy()
+    X[2] -= depth * 16.0 * s ** 2 * (1.0 - s) ** 2
+    V[2] -= depth * 16.0 * (2 * s - 6 * s ** 2 + 4 * s ** 3) / tf
+    A[2] -= depth * 16.0 * (2 - 12 * s + 12 * s ** 2) / tf ** 2
+    return t, X, V, A, task.model.inverse_dynamics(X, V, A, mc)
+
+
+def _resample(guess, m):
+    """Interpolate a guess (t, X, X_dot, X_ddot, tau) linearly onto m uniform nodes."""
+    t, *arrays = guess
+    t = np.asarray(t, dtype=float)
+    tn = np.linspace(0.0, t[-1], m)
+    if t.size == m and np.allclose(t, tn):
+        return (tn, *[np.asarray(a, dtype=float) for a in arrays])
+    return (tn, *[np.array([np.interp(tn, t, row) for row in np.asarray(a, dtype=float)])
+                  for a in arrays])
+
+
+_CONVERGED = ('Solve_Succeeded', 'Solved_To_Acceptable_Level')
+
+
+@dataclass
+class _Run:
+    """One IPOPT run."""
+
+    x: np.ndarray
+    lam_g: np.ndarray
+    f: float
+    status: str
+    iterations: int
+
+    @property
+    def converged(self):
+        return self.status in _CONVERGED
+
+
+def _run(task, key, x0, p, bounds, deadline, max_iter, tol):
+    """Call IPOPT on structure `key` from x0; return a _Run."""
+    if deadline is not None and time.perf_counter() >= deadline:
+        return _Run(x0, np.zeros(_problem(*key)[0].n_g), math.nan, 'time_limit', 0)
+    solver, callback = _solver(key, int(max_iter), float(tol))
+    lbx, ubx, lbg, ubg = bounds
+    callback.deadline = deadline
+    try:
+        out = solver(x0=np.clip(x0, lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    finally:
+        callback.deadline = None
+    stats = solver.stats()
+    status = stats['return_status']
+    if status == 'User_Requested_Stop':
+        status = 'time_limit'
+    x = np.array(out['x']).ravel()
+    if not np.all(np.isfinite(x)):
+        status = 'not_finite'
+    return _Run(x, np.array(out['lam_g']).ravel(), float(out['f']), status,
+                int(stats.get('iter_count', 0)))
+
+
+def _solution(task, key, run, tf, status, message):
+    """Build a CoarseSolution from an IPOPT run of a fixed-time NLP."""
+    lay, _, dg_dmc = _problem(*key)
+    X, V, A, tau, mc = task.unpack(lay, run.x, tf)
+    t = np.linspace(0.0, tf, lay.m)
+    w = trapezoid_weights(lay.m) * tf
+    J = float(np.sum(w * np.sum(tau ** 2, axis=0)))
+    J_s = tf * task.tau_s ** 2
+    # co-states at the interval midpoints: psi = dJ/dx = -J_scale lam of the defect rows
+    lam = run.lam_g[:lay.i_motion].reshape(lay.N, 6).T
+    mid = np.vstack([-J_s * lam[0:3], -J_s * tf * lam[3:6]])
+    nodes = np.empty((6, lay.m))
+    nodes[:, 1:-1] = 0.5 * (mid[:, 1:] + mid[:, :-1])
+    nodes[:, 0] = 1.5 * mid[:, 0] - 0.5 * mid[:, 1]
+    nodes[:, -1] = 1.5 * mid[:, -1] - 0.5 * mid[:, -2]
+    # mu: the rows holding mc contribute lam dg/dmc per node; their sum is dJ/dmc
+    p = np.concatenate([task.theta, [tf]])
+    rows = lay.row_nodes()
+    contrib = J_s * np.array(dg_dmc(run.x, p)) * run.lam_g[:, None]
+    per_node = np.zeros((lay.m, task.n))
+    np.add.at(per_node, rows[rows >= 0], contrib[rows >= 0])
+    rate = per_node.T / w                        # dH/dmc at the nodes
+    mu = np.zeros((task.n, lay.m))
+    mu[:, 1:] = -np.cumsum(0.5 * (rate[:, 1:] + rate[:, :-1]) * np.diff(t), axis=1)
+    return CoarseSolution(status=status, message=message, t=t, X=X, X_dot=V, X_ddot=A,
+                          tau=tau, mc=mc, objective=J, psi_1=nodes[0:3], psi_2=nodes[3:6],
+                          mu=mu, iterations=run.iterations)
+
+
+def _mass_start(task, tf, mc_guess):
+    """Start masses of a solve: mc_fixed, mc_guess, or the best ones for minimum jerk."""
+    if not task.balanced:
+        return task.mc_fixed
+    if mc_guess is not None:
+        mc = np.asarray(mc_guess, dtype=float).reshape(task.n)
+        return np.clip(mc, *task.mc_bounds())
+    t = np.linspace(0.0, tf, 31)
+    mc, _ = best_counterweights(task.model, *minimum_jerk(task.start, task.goal, tf, t), t,
+                                task.robot.counterweight_max)
+    return mc
+
+
+def _guess_tuple(guess):
+    """Return (t, X, X_dot, X_ddot, tau) and masses (or None) of a user guess."""
+    if isinstance(guess, CoarseSolution):
+        return (guess.t, guess.X, guess.X_dot, guess.X_ddot, guess.tau), guess.mc
+    try:
+        t, X, V, A, tau = guess
+    except (TypeError, ValueError):
+        raise ValueError('guess must be a CoarseSolution or a tuple (t, X, X_dot, X_ddot, '
+                         'tau)') from None
+    return (t, X, V, A, tau), None
+
+
+def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30, guess=None,
+                 limits=True, max_iter=300, tol=1e-6, time_limit=None, mc_guess=None):
+    """
+    Solve the optimal-control problem coarsely by trapezoidal collocation and IPOPT.
+
+    Minimises J = integral_0^tf tau^T tau dt (eq. 32) between rest at `start` and rest at
+    `goal` in time `final_time`, with the counterweights fixed (`mc_fixed`) or optimised
+    within 0 <= mc <= counterweight_max (balanced mode, `mc_fixed` None), and, when
+    `limits`, T_min <= T_i <= T_max (eq. 15), |tau_i| <= tau_max_i and z >= min_height at
+    the nodes.
+
+    Attempts, until one converges: from `guess` (default: the minimum-jerk motion with
+    inverse-dynamics torques), then - with limits - from the solution without limits, then
+    from two lowered paths. If none converges and the robot has limits, a least-violation
+    (elastic, L1) solve decides: a violation left means 'infeasible', otherwise the
+    problem is solved from that feasible point.
+
+    Parameters
+    ----------
+    robot : RobotParameters
+        The robot, with its limits.
+    start, goal : array_like, shape (3,)
+        Rest positions, m (not checked against the workspace: `plan` does that).
+    final_time : float
+        Motion time tf, s.
+    mc_fixed : array_like, shape (n,), optional
+        Fixed counterweights, kg (fixed mode); None: balanced mode.
+    intervals : int
+        Number of collocation intervals (the mesh has intervals + 1 nodes).
+    guess : CoarseSolution or tuple (t, X, X_dot, X_ddot, tau), optional
+        Initial motion (any mesh; interpolated linearly).
+    limits : bool
+        Enforce the robot's limits (False: the unconstrained problem of the paper).
+    max_iter : int
+        IPOPT iterations per attempt.
+    tol : float
+        IPOPT tolerance.
+    time_limit : float, optional
+        Wall-clock seconds for the whole call.
+    mc_guess : array_like, shape (n,), optional
+        Start masses of the balanced mode (default: the best masses for the guess's motion,
+        or those of a CoarseSolution guess).
+
+    Returns
+    -------
+    CoarseSolution
+
+    Raises
+    ------
+    ValueError
+        For malformed arguments.
+
+    """
+    t_start = time.perf_counter()
+    tf = float(final_time)
+    if not math.isfinite(tf) or tf <= 0.0:
+        raise ValueError(f'final_time must be finite and > 0 s, got {final_time}')
+    task = _Task(robot, start, goal, mc_fixed, intervals, limits)
+    deadline = None if time_limit is None else t_start + float(time_limit)
+    result = _solve(task, tf, guess, mc_guess, max_iter, tol, deadline)
+    result.solve_time_ms = (time.perf_counter() - t_start) * 1e3
+    return result
+
+
+def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
+    key = task.key()
+    lay = _problem(*key)[0]
+    p = np.concatenate([task.theta, [tf]])
+    bounds = task.bounds(lay)
+    if guess is not None:
+        motion, guess_mc = _guess_tuple(guess)
+        mc0 = _mass_start(task, tf, mc_guess if mc_guess is not None else guess_mc)
+    else:
+        mc0 = _mass_start(task, tf, mc_guess)
+        motion = _minimum_jerk_guess(task, tf, mc0, lay.m)
+    attempts, iterations = [], 0
+    last = None
+
+    def attempt(name, x0, bnds=bounds):
+        nonlocal iterations, last
+        run = _run(task, key, x0, p, bnds, deadline, max_iter, tol)
+        iterations += run.iterations
+        attempts.append(f'{name}: {run.status}')
+        if run.status not in ('time_limit', 'not_finite'):
+            last = run
+        return run
+
+    def starts():
+        yield 'guess', lambda: task.pack(lay, motion, mc0, tf)
+        if task.has_limits:
+            def from_relaxed():
+                run = attempt('without limits', task.pack(lay, motion, mc0, tf),
+                              task.bounds(lay, relaxed=True))
+                return run.x if run.converged else None
+            yield 'from the solution without limits', from_relaxed
+        z_low = max(task.z_min, 0.0) + 0.1
+        top = min(task.start[2], task.goal[2])
+        for fraction in (0.5, 1.0):
+            depth = fraction * (top - z_low)
+            if depth > 0.05:
+                yield f'lowered path ({depth:.2f} m)', (
+                    lambda d=depth: task.pack(lay, _lowered_guess(task, tf, mc0, lay.m, d),
+                                              mc0, tf))
+
+    for name, make in starts():
+        x0 = make()
+        if x0 is None:
+            continue
+        run = attempt(name, x0)
+        if run.converged:
+            return _finish(task, key, run, tf, 'success', 'converged', attempts, iterations)
+        if run.status == 'time_limit':
+            break
+    if task.has_limits and not _late(deadline):
+        return _least_violation(task, tf, lay, motion, mc0, last, max_iter, tol, deadline,
+                                attempts, iterations)
+    message = ('no convergence within the time limit' if _late(deadline)
+               else 'IPOPT did not converge')
+    run = last or _Run(task.pack(lay, motion, mc0, tf), np.zeros(lay.n_g), math.nan,
+                       'time_limit', 0)
+    return _finish(task, key, run, tf, 'failed', message, attempts, iterations)
+
+
+def _late(deadline):
+    return deadline is not None and time.perf_counter() >= deadline
+
+
+def _finish(task, key, run, tf, status, message, attempts, iterations):
+    out = _solution(task, key, run, tf, status, f'{message} ({"; ".join(attempts)})')
+    out.attempts, out.iterations = attempts, iterations
+    return out
+
+
+def _least_violation(task, tf, lay, motion, mc0, last, max_iter, tol, deadline, attempts,
+                     iterations):
+    """Elastic solve: minimise the L1 violation of the limits, then decide feasibility."""
+    key_e = task.key(elastic=True)
+    lay_e = _problem(*key_e)[0]
+    p = np.concatenate([task.theta, [tf]])
+    x_start = last.x if last is not None else task.pack(lay, motion, mc0, tf)
+    x0 = np.zeros(lay_e.n_x)
+    x0[:lay.i_slack] = x_start[:lay.i_slack]
+    run_e = _run(task, key_e, x0, p, task.bounds(lay_e), deadline, max_iter, tol)
+    iterations += run_e.iterations
+    attempts.append(f'least violation: {run_e.status}')
+    if run_e.status in ('time_limit', 'not_finite') or not np.isfinite(run_e.f):
+        run = last or _Run(x_start, np.zeros(lay.n_g), math.nan, run_e.status, 0)
+        return _finish(task, task.key(), run, tf, 'failed',
+                       'no convergence' + (' within the time limit' if _late(deadline)
+                                           else ''), attempts, iterations)
+    X, V, A, tau, mc = task.unpack(lay_e, run_e.x, tf)
+    t = np.linspace(0.0, tf, lay.m)
+    size, worst = task.worst_violation(t, X, V, A, tau, mc)
+    if size > FEASIBILITY_TOL:
+        # keep the least-violation motion, with the multipliers of its dynamics rows
+        run = _Run(np.concatenate([run_e.x[:lay.i_slack]]),
+                   np.concatenate([run_e.lam_g[:lay.i_limits],
+                                   np.zeros(lay.n_g - lay.i_limits)]), run_e.f,
+                   run_e.status, run_e.iterations)
+        out = _finish(task, task.key(), run, tf, 'infeasible', worst.message(), attempts,
+                      iterations)
+        out.message = worst.message()
+        out.violation = worst
+        return out
+    run = _run(task, task.key(), run_e.x[:lay.i_slack], p, task.bounds(lay), deadline,
+               max_iter, tol)
+    iterations += run.iterations
+    attempts.append(f'from the least-violation point: {run.status}')
+    status = 'success' if run.converged else 'failed'
+    return _finish(task, task.key(), run, tf, status,
+                   'converged' if run.converged else 'IPOPT did not converge', attempts,
+                   iterations)
