@@ -28,9 +28,14 @@ DESCENT_TOL = 1e-3
 # Motion-time continuations tried in turn when the direct attempt fails: fractions of tf.
 CONTINUATION_LADDERS = ((0.5, 0.75, 1.0), (0.7, 0.85, 1.0), (1.3, 1.15, 1.0))
 # Barrier weights of the limit continuation, w = eps J_ref / tf: each step starts from the
-# solution of the one before. The last sets the accuracy: the barrier raises J by about
-# eps J_ref per active limit (1e-6 relative for one, far below the 1e-4 asked).
-BARRIER_LADDER = (1e-4, 1e-6)
+# solution of the one before; the first ladder from the unconstrained optimum, the second
+# from a coarse direct solution. The last weight sets the accuracy: the barrier raises J
+# by about eps J_ref per limit active along the whole motion (1e-5 relative for one; the
+# next decade costs several times the mesh for a gain below the 1e-4 the plans promise).
+BARRIER_LADDER = (1e-3, 1e-5)
+COARSE_BARRIER_LADDER = (1e-2, 1e-3, 1e-4, 1e-5)
+# Mesh limit of a barrier step: a step that needs more has lost its way.
+BARRIER_NODES = 400
 # Heavier barrier tried when the first step of the ladder fails.
 FIRST_FALLBACK_EPS = 1e-2
 # Steps inserted (geometric means) between two barrier weights when a step fails.
@@ -225,7 +230,8 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
 
 
 def solve_with_limits(robot, model, start, goal, final_time, options, deadline, J_ref, *,
-                      mc_fixed=None, mc_max=np.inf, guess=None, delta_fraction=DELTA_FRACTION):
+                      mc_fixed=None, mc_max=np.inf, guess=None, delta_fraction=DELTA_FRACTION,
+                      ladder=BARRIER_LADDER):
     """
     Solve the problem with the robot's limits by continuation in the barrier weight.
 
@@ -257,6 +263,8 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         Solution to start from (the unconstrained optimum); default `initial_guess`.
     delta_fraction : float
         delta of the relaxed barrier relative to eps.
+    ladder : tuple of float
+        The eps of the steps, decreasing.
 
     Returns
     -------
@@ -265,7 +273,7 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
 
     """
     balanced = mc_fixed is None
-    attempt_nodes = min(ATTEMPT_NODES, options.max_nodes)
+    attempt_nodes = min(BARRIER_NODES, options.max_nodes)
     tf = final_time
 
     def system_at(eps):
@@ -282,7 +290,7 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         else:
             mc, free = np.asarray(mc_fixed, dtype=float), np.zeros(system_at(1.0).n_cables,
                                                                    bool)
-        y = initial_guess(system_at(BARRIER_LADDER[0]), model, start, goal, tf, mc, t)
+        y = initial_guess(system_at(ladder[0]), model, start, goal, tf, mc, t)
     state = {'t': t, 'y': y, 'mc': mc, 'free': free, 'eps': None, 'iterations': 0}
 
     def step(eps):
@@ -297,11 +305,11 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         return result, system
 
     # a first step that fails is tried again with a heavier, smoother barrier
-    for eps in (BARRIER_LADDER[0], FIRST_FALLBACK_EPS):
+    for eps in (ladder[0], FIRST_FALLBACK_EPS):
         result, system = step(eps)
         if result.status in ('success', 'time_budget'):
             break
-    for eps in BARRIER_LADDER[1:]:
+    for eps in ladder[1:]:
         if result.status != 'success':
             break
         pending = [eps]
@@ -315,9 +323,9 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
                     break
             else:
                 pending.append(np.sqrt(state['eps'] * pending[-1]))
-    if result.status == 'success' and state['eps'] != BARRIER_LADDER[-1]:
+    if result.status == 'success' and state['eps'] != ladder[-1]:
         result.status = 'limits'
         result.message = (f"the continuation in the limits' barrier weight stopped at "
-                          f"eps = {state['eps']:.2g} before {BARRIER_LADDER[-1]:g}")
+                          f"eps = {state['eps']:.2g} before {ladder[-1]:g}")
     result.iterations = state['iterations']
     return result, system

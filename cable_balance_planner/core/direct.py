@@ -38,7 +38,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from .bvp import best_counterweights, minimum_jerk
+from .guess import best_counterweights, minimum_jerk
 from .dynamics import (cable_jacobian, cable_tensions, generalized_force, robot_theta,
                        symbolic_robot)
 from .model import RobotModel

@@ -7,10 +7,15 @@ dynamics, psi_2 through the inverse control law, psi_1 from the psi_2 equation);
 `rescale_time` stretches a solution of another motion time into a continuation guess.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 from scipy.optimize import lsq_linear
 
 from .pmp import N_CORE
+
+# A coarse mass within this of a bound (kg) starts the BVP held at the bound.
+MASS_BOUND_TOL = 1e-6
 
 
 def minimum_jerk(start, goal, final_time, t):
@@ -106,3 +111,23 @@ def rescale_time(sol, final_time):
     y = sol.y.copy()
     y[3:6] *= ratio
     return sol.x / ratio, y
+
+
+def coarse_guess(coarse, robot, *, balanced):
+    """
+    Turn a coarse direct solution into a start of the BVP.
+
+    Returns
+    -------
+    SimpleNamespace
+        ``sol.x`` (m,), ``sol.y`` (12 + n, m), ``mc`` (n,) and ``free`` (n,) bool: the
+        masses strictly inside their bounds are free (balanced mode).
+
+    """
+    mc = np.clip(coarse.mc, 0.0, robot.counterweight_max)
+    if balanced:
+        free = (mc > MASS_BOUND_TOL) & (mc < robot.counterweight_max - MASS_BOUND_TOL)
+    else:
+        free = np.zeros(mc.size, bool)
+    return SimpleNamespace(sol=SimpleNamespace(x=coarse.t, y=coarse.state()), mc=mc,
+                           free=free)

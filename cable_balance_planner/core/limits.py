@@ -55,6 +55,8 @@ NO_FLOOR = -1e6
 NEWTON_ITERATIONS = 60
 LINE_SEARCH_HALVINGS = 40
 NEWTON_TOL = 1e-8
+# Relative rounding level of the Newton objective, below which the line search accepts.
+ROUNDING = 1e-13
 # Layout of the limit vector `lim` of the compiled functions, before the n torque limits:
 # the barrier weight of each kind (0 for a limit that is off), the deltas, the bounds and the
 # scales of the margins.
@@ -147,10 +149,14 @@ def _limit_functions(n):
     L_ddot = jacobian_rate(X, X_dot, robot) @ X_dot + J @ X_ddot
     g, _, _ = margins(y, tau, mc, robot, lim)
     args = [y, tau, mc, theta, lim]
+    # g and psi_2^T X_ddot are affine in tau: g = A tau + b, d(psi_2^T X_ddot)/dtau = q
+    zero = ca.DM.zeros(n)
+    A = ca.jacobian(g, tau)
+    q = ca.gradient(ca.dot(psi_2, X_ddot), tau)
     functions = [
-        ca.Function('tau0', [y, mc, theta],
-                    [0.5 * J @ ca.solve(inertia_matrix(X, mc, robot), psi_2)]),
-        ca.Function('inner', args, [H, H_tau, ca.hessian(H, tau)[0]]),
+        ca.Function('affine', [y, mc, theta, lim],
+                    [ca.substitute(q, tau, zero), ca.substitute(A, tau, zero),
+                     ca.substitute(g, tau, zero)]),
         ca.Function('inner_jac', args, [ca.jacobian(H_tau, y), ca.jacobian(H_tau, mc)]),
         ca.Function('f', args, [f]),
         ca.Function('f_jac', args, ca.cse([ca.jacobian(f, y), ca.jacobian(f, tau),
@@ -161,6 +167,76 @@ def _limit_functions(n):
         ca.Function('margins', args, [g]),
     ]
     return compile_functions(functions, f'cbp_limits_{n}', cflags=LIMITS_CFLAGS)
+
+
+def _relaxed_log(g, delta):
+    """phi, phi' and phi'' of `relaxed_log`, elementwise (NumPy)."""
+    log_branch = g >= delta
+    safe = np.where(log_branch, g, 1.0)
+    u = (g - 2.0 * delta) / delta
+    value = np.where(log_branch, -np.log(safe), 0.5 * u ** 2 - 0.5 - np.log(delta))
+    d1 = np.where(log_branch, -1.0 / safe, u / delta)
+    d2 = np.where(log_branch, 1.0 / safe ** 2, 1.0 / delta ** 2)
+    return value, d1, d2
+
+
+def _newton(tau, q, A, b, w, delta):  # noqa: D417 (q, A, b: the terms of the formula)
+    """
+    Minimise tau^T tau + q^T tau + sum_k w_k phi(A tau + b)_k at every node.
+
+    Parameters
+    ----------
+    tau : ndarray, shape (m, n)
+        Start (one row per node).
+    q : ndarray, shape (m, n)
+    A : ndarray, shape (m, k, n)
+    b : ndarray, shape (m, k)
+    w, delta : ndarray, shape (k,)
+        Barrier weight and delta of each margin.
+
+    Returns
+    -------
+    ndarray, shape (m, n)
+
+    """
+    x = np.array(tau, dtype=float)
+    n = q.shape[1]
+    eye = 2.0 * np.eye(n)
+
+    def value(x, A, b, q):
+        g = np.einsum('mkn,mn->mk', A, x) + b
+        return np.sum(x * x, axis=1) + np.sum(q * x, axis=1) + (
+            _relaxed_log(g, delta)[0] @ w)
+
+    scale = 1.0 + np.max(np.abs(q), axis=1)
+    active = np.arange(x.shape[0])
+    for _ in range(NEWTON_ITERATIONS):
+        xa, Aa, ba, qa = x[active], A[active], b[active], q[active]
+        g = np.einsum('mkn,mn->mk', Aa, xa) + ba
+        phi, d1, d2 = _relaxed_log(g, delta)
+        grad = 2.0 * xa + qa + np.einsum('mkn,mk->mn', Aa, w * d1)
+        hess = eye + np.einsum('mkn,mk,mkl->mnl', Aa, w * d2, Aa)
+        step = -np.linalg.solve(hess, grad[:, :, None])[:, :, 0]
+        # Near the minimiser a full step is exact to second order: take it and stop.
+        done = np.max(np.abs(step), axis=1) <= NEWTON_TOL * scale[active]
+        f0 = np.sum(xa * xa, axis=1) + np.sum(qa * xa, axis=1) + phi @ w
+        slope = np.sum(grad * step, axis=1)
+        t = np.ones(active.size)
+        todo = np.flatnonzero(~done)
+        for _ in range(LINE_SEARCH_HALVINGS):
+            if todo.size == 0:
+                break
+            trial = xa[todo] + t[todo, None] * step[todo]
+            # Armijo, with an allowance for rounding once the decrease is at its level
+            ok = value(trial, Aa[todo], ba[todo], qa[todo]) <= (
+                f0[todo] + 1e-4 * t[todo] * slope[todo] + ROUNDING * (1.0 + np.abs(f0[todo])))
+            todo = todo[~ok]
+            t[todo] *= 0.5
+        x[active] = xa + t[:, None] * step
+        active = active[~done]
+        if active.size == 0:
+            break
+    return x
 
 
 def _batched(array, rows, m, cols):
@@ -209,6 +285,10 @@ class ConstrainedSystem:
         lim[LIM_Z_REF] = 1.0
         lim[N_LIM:] = tau_max
         self.lim = lim.reshape(-1, 1)
+        n = self.n_cables
+        self._w = np.array([lim[LIM_W_T_MIN]] * n + [lim[LIM_W_T_MAX]] * n
+                           + [lim[LIM_W_TAU]] * (2 * n) + [lim[LIM_W_Z]])
+        self._delta = np.array([self.delta] * (4 * n) + [self.delta_state])
         self._fns = _limit_functions(self.n_cables)
         self._free = CanonicalSystem(robot)
         self._warm = {}     # number of nodes -> torques of the last call (a warm start)
@@ -225,52 +305,35 @@ class ConstrainedSystem:
         """
         Torques minimising the augmented Hamiltonian at each node, shape (n_c, m).
 
-        Damped Newton with an Armijo backtracking per node, from the torques of the last
-        call with as many nodes (solve_bvp evaluates the same nodes at nearby states) or
-        else from the unconstrained law tau = 1/2 J M_t^{-1} psi_2 (eq. 27). H is strictly
-        convex in tau, so the minimiser is unique, a smooth function of y, and the start
-        changes the result only below the tolerance.
+        The margins are affine in tau at a given state, g = A tau + b, and so is
+        psi_2^T X_ddot, with gradient q: one compiled call gives q, A, b at every node, and
+        a damped Newton method on tau^T tau + q^T tau + sum w_k phi(g_k), vectorised over
+        the nodes in NumPy, finds the minimiser, from the torques of the last call with
+        as many nodes (solve_bvp evaluates the same nodes again and again at nearby
+        states) or else from the unconstrained law tau = -q / 2 (eq. 27). The function is
+        strictly convex in tau, so the minimiser is unique, a smooth function of y, and the
+        start changes the result only below the tolerance.
         """
-        n, m = self.n_cables, y.shape[1]
-        if m in self._warm:
-            # solve_bvp evaluates the same nodes again and again with nearby states
-            tau = self._warm[m].copy()
-        else:
-            tau = np.array(self._fns['tau0'](y, column(mc), self.theta))
-        H, H_tau, H_tt = self._inner(y, tau, mc)
-        scale = 1.0 + np.max(np.abs(tau), axis=0)
-        active = np.arange(m)
-        for _ in range(NEWTON_ITERATIONS):
-            step = -np.linalg.solve(H_tt[active], H_tau[:, active].T[:, :, None])[:, :, 0].T
-            # Near the minimiser a full step is exact to second order: take it and stop.
-            done = np.max(np.abs(step), axis=0) <= NEWTON_TOL * scale[active]
-            tau[:, active[done]] += step[:, done]
-            active, step = active[~done], step[:, ~done]
-            if active.size == 0:
-                break
-            slope = np.sum(H_tau[:, active] * step, axis=0)
-            t = np.ones(active.size)
-            todo = np.arange(active.size)
-            for _ in range(LINE_SEARCH_HALVINGS):
-                nodes = active[todo]
-                trial = tau[:, nodes] + t[todo] * step[:, todo]
-                H_new, H_tau_new, H_tt_new = self._inner(y[:, nodes], trial, mc)
-                ok = H_new <= H[nodes] + 1e-4 * t[todo] * slope[todo]
-                accepted = nodes[ok]
-                tau[:, accepted], H[accepted] = trial[:, ok], H_new[ok]
-                H_tau[:, accepted], H_tt[accepted] = H_tau_new[:, ok], H_tt_new[ok]
-                todo = todo[~ok]
-                if todo.size == 0:
-                    break
-                t[todo] *= 0.5
+        m = y.shape[1]
+        q, A, b = self._affine(y, mc)
+        tau = self._warm[m].copy() if m in self._warm else -0.5 * q
+        tau = _newton(tau, q, A, b, self._w, self._delta)
         self._warm[m] = tau
-        return tau
+        return tau.T
 
-    def _inner(self, y, tau, mc):
-        """H (m,), H_tau (n_c, m) and H_tautau (m, n_c, n_c) at torques tau."""
-        H, H_tau, H_tt = self._fns['inner'](*self._args(y, tau, mc))
-        n = self.n_cables
-        return np.asarray(H).ravel(), np.asarray(H_tau), _batched(H_tt, n, y.shape[1], n)
+    def _affine(self, y, mc):
+        """q (m, n), A (m, k, n) and b (m, k) of the margins g = A tau + b at states y."""
+        n, m = self.n_cables, y.shape[1]
+        q, A, b = self._fns['affine'](y, column(mc), self.theta, self.lim)
+        k = self._w.size
+        return np.asarray(q).T, _batched(A, k, m, n), np.asarray(b).T
+
+    def _hessian(self, y, tau, mc):
+        """H_tautau at the torques tau (n_c, m), shape (m, n_c, n_c)."""
+        _, A, b = self._affine(y, mc)
+        g = np.einsum('mkn,nm->mk', A, tau) + b
+        _, _, d2 = _relaxed_log(g, self._delta)
+        return 2.0 * np.eye(self.n_cables) + np.einsum('mkn,mk,mkl->mnl', A, self._w * d2, A)
 
     def fun(self, y, mc):
         """f(y, mc) with the constrained control law, shape (n_y, m)."""
@@ -282,10 +345,9 @@ class ConstrainedSystem:
         n, n_y, m = self.n_cables, self.n_y, y.shape[1]
         tau = self.control_law(y, mc)
         args = self._args(y, tau, mc)
-        _, _, H_tt = self._fns['inner'](*args)
+        H_tt = self._hessian(y, tau, mc)
         H_ty, H_tm = self._fns['inner_jac'](*args)
         f_y, f_tau, f_mc = self._fns['f_jac'](*args)
-        H_tt = _batched(H_tt, n, m, n)
         # d(tau)/d(y, mc) = -H_tautau^{-1} [H_tau,y, H_tau,mc] (implicit function theorem)
         dtau = -np.linalg.solve(H_tt, np.concatenate([_batched(H_ty, n, m, n_y),
                                                       _batched(H_tm, n, m, n)], axis=2))

@@ -5,9 +5,12 @@ import time
 
 import numpy as np
 
-from .bvp import SolverOptions
-from .continuation import solve_balancing, solve_with_limits
-from .guess import minimum_jerk
+from .bvp import active_set, SolverOptions
+from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
+                           solve_with_limits)
+from . import direct
+from .direct import solve_coarse
+from .guess import coarse_guess, minimum_jerk
 from .limit_check import check_limits, dense_times, violation_message
 from .model import RobotModel
 from .pmp import CanonicalSystem, N_CORE
@@ -15,6 +18,9 @@ from .result import minimum_tensions, objective, PlanResult
 from .robot import paper_robot
 
 MODES = ('balanced', 'fixed')
+# Share of the time budget the fast path (the unconstrained indirect solve from the
+# minimum-jerk guess) may use before the globalisation takes over.
+FAST_PATH_SHARE = 0.5
 
 
 def check_request(robot, start, goal, final_time, mode, counterweights):
@@ -166,41 +172,115 @@ def solve_plan(system, model, start, goal, final_time, mode, mc, options, deadli
     """
     Solve one checked request within the limits of ``model.robot``; return a PlanResult.
 
-    The unconstrained optimum comes first (the paper's problem, fast); if it keeps every
-    limit on a dense sampling it is the answer. Otherwise the limits enter the control
-    (`continuation.solve_with_limits`), started from that optimum.
+    1. The fast path: the unconstrained optimum (the paper's problem) from the
+       minimum-jerk guess and its continuations, with at most `FAST_PATH_SHARE` of the
+       budget; if it keeps every limit on a dense sampling it is the answer.
+    2. Otherwise the limits enter the control (`continuation.solve_with_limits`), started
+       from that optimum.
+    3. If either fails, the globalisation: a coarse direct solve with the limits
+       (`direct.solve_coarse`) either proves the request infeasible (status
+       'infeasible', with the violation it cannot avoid and the fastest feasible time) or
+       gives the indirect method its guess: states, co-states, mu and masses.
     """
     robot = model.robot
     mc_max = robot.counterweight_max
+    budget = deadline - time.perf_counter()
+    fast_deadline = time.perf_counter() + FAST_PATH_SHARE * budget
     bvp = solve_balancing(system, model, start, goal, final_time, options, mc_fixed=mc,
-                          mc_max=mc_max, deadline=deadline)
+                          mc_max=mc_max, deadline=min(deadline, fast_deadline))
     result = _result(bvp, system, model, start, goal, final_time, mode)
     if result.success:
         check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
         if check.feasible:
             return _with_check(result, check)
-        J_ref, unconstrained = result.objective, check
+        constrained = _solve_constrained(model, start, goal, final_time, mode, mc, options,
+                                         deadline, result.objective, guess=bvp)
+        if constrained.success:
+            return constrained
+        unconstrained_violation = violation_message(check.worst)
     else:
-        J_ref, unconstrained = _guess_objective(model, start, goal, final_time, mc), None
-    bvp, constrained_system = solve_with_limits(
-        robot, model, start, goal, final_time, options, deadline, J_ref, mc_fixed=mc,
-        mc_max=mc_max, guess=bvp if result.success else None)
-    constrained = _result(bvp, constrained_system, model, start, goal, final_time, mode)
-    constrained.constrained = True
-    if constrained.success:
-        check = check_limits(robot, constrained.evaluate(dense_times(constrained.mesh)))
+        unconstrained_violation = None
+    globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
+                             deadline)
+    if globalised is not None:
+        return globalised
+    failed = result if not result.success else constrained
+    if unconstrained_violation and failed.status != 'time_budget':
+        failed.status = 'limits'
+        failed.message = (f'no plan within the limits was found ({failed.message}); the '
+                          f'unconstrained optimum: {unconstrained_violation}')
+    return failed
+
+
+def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadline, J_ref,
+                       guess, ladder=BARRIER_LADDER):
+    """Solve with the limits in the control law from `guess`; check them densely."""
+    robot = model.robot
+    bvp, system = solve_with_limits(robot, model, start, goal, final_time, options, deadline,
+                                    J_ref, mc_fixed=mc, mc_max=robot.counterweight_max,
+                                    guess=guess, ladder=ladder)
+    result = _result(bvp, system, model, start, goal, final_time, mode)
+    result.constrained = True
+    if not result.success:
+        return result
+    check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+    if not check.feasible:
+        result.success, result.status = False, 'limits'
+        result.message = ('the solution with the limits still violates them: '
+                          + violation_message(check.worst))
+    return _with_check(result, check)
+
+
+def _globalised(system, model, start, goal, final_time, mode, mc, options, deadline):
+    """
+    Solve from a coarse direct solution, or prove the request infeasible.
+
+    Returns
+    -------
+    PlanResult or None
+        None when the coarse solve failed too (or no time is left).
+
+    """
+    robot = model.robot
+    remaining = deadline - time.perf_counter()
+    if remaining <= 0.0:
+        return None
+    coarse = solve_coarse(robot, start, goal, final_time, mc_fixed=mc,
+                          limits=robot.has_limits, time_limit=remaining)
+    if coarse.status == 'infeasible':
+        return _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline)
+    if not coarse.success:
+        return None
+    guess = coarse_guess(coarse, robot, balanced=mc is None)
+    bvp = active_set(system, start, goal, guess.sol.x, guess.sol.y, guess.mc, guess.free,
+                     options, deadline, balanced=mc is None,
+                     mc_max=robot.counterweight_max)
+    result = _result(bvp, system, model, start, goal, final_time, mode)
+    if result.success:
+        check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
         if check.feasible:
-            return _with_check(constrained, check)
-        constrained.success, constrained.status = False, 'limits'
-        constrained.message = ('the solution with the limits still violates them: '
-                               + violation_message(check.worst))
-        return _with_check(constrained, check)
-    if unconstrained is not None and constrained.status != 'time_budget':
-        constrained.status = 'limits'
-        constrained.message = (f'no plan within the limits was found '
-                               f'({bvp.message}); the unconstrained optimum: '
-                               + violation_message(unconstrained.worst))
-    return constrained
+            return _with_check(result, check)
+        guess = bvp
+    J_ref = max(coarse.objective, 1e-12)
+    constrained = _solve_constrained(model, start, goal, final_time, mode, mc, options,
+                                     deadline, J_ref, guess=guess,
+                                     ladder=COARSE_BARRIER_LADDER)
+    return constrained if constrained.success else None
+
+
+def _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline):
+    """The result of a request that no motion within the limits can satisfy."""
+    result = PlanResult(success=False, status='infeasible', message=coarse.message,
+                        mode=mode, start=start, goal=goal, final_time=final_time,
+                        robot=robot, counterweights=None)
+    if time.perf_counter() < deadline and hasattr(direct, 'fastest_coarse_time'):
+        fastest = direct.fastest_coarse_time(robot, start, goal, mc_fixed=mc,
+                                      time_limit=deadline - time.perf_counter())
+        if fastest.status == 'success':
+            result.fastest_feasible_time = float(fastest.final_time)
+            result.message += ('; the fastest feasible motion time found is '
+                               f'{fastest.final_time:.3f} s')
+    return result
 
 
 def _result(bvp, system, model, start, goal, final_time, mode):
