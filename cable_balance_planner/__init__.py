@@ -5,7 +5,8 @@ Optimal trajectory planning and counterweight balancing for suspended cable robo
 in ``cable_balance_planner.ros``.
 """
 
-from .core import paper_robot, plan, PlanResult, RobotParameters, SolverOptions, Trajectory
+from .core import (fastest_time, paper_robot, plan, PlanResult, RobotParameters,
+                   SolverOptions, Trajectory)
 
-__all__ = ['plan', 'PlanResult', 'Trajectory', 'RobotParameters', 'SolverOptions',
+__all__ = ['plan', 'fastest_time', 'PlanResult', 'Trajectory', 'RobotParameters', 'SolverOptions',
            'paper_robot']

@@ -5,9 +5,9 @@ Nothing in this package imports rclpy.
 """
 
 from .bvp import SolverOptions
-from .planner import plan
+from .planner import fastest_time, plan
 from .result import PlanResult, Trajectory
 from .robot import paper_robot, RobotParameters
 
-__all__ = ['plan', 'PlanResult', 'Trajectory', 'RobotParameters', 'SolverOptions',
+__all__ = ['plan', 'fastest_time', 'PlanResult', 'Trajectory', 'RobotParameters', 'SolverOptions',
            'paper_robot']

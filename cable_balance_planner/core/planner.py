@@ -21,6 +21,10 @@ MODES = ('balanced', 'fixed')
 # Share of the time budget the fast path (the unconstrained indirect solve from the
 # minimum-jerk guess) may use before the globalisation takes over.
 FAST_PATH_SHARE = 0.5
+# Relative half-width of the first bracket of `fastest_time` around the coarse estimate,
+# and the shortest tf it tries, s.
+BRACKET_STEP = 0.03
+MIN_BRACKET = 1e-3
 
 
 def check_request(robot, start, goal, final_time, mode, counterweights):
@@ -184,6 +188,9 @@ def solve_plan(system, model, start, goal, final_time, mode, mc, options, deadli
     """
     robot = model.robot
     mc_max = robot.counterweight_max
+    if mc is None and mc_max <= 0.0:
+        # counterweight_max 0: balanced mode with every mass held at its (only) value
+        mc = np.zeros(robot.n_cables)
     budget = deadline - time.perf_counter()
     fast_deadline = time.perf_counter() + FAST_PATH_SHARE * budget
     bvp = solve_balancing(system, model, start, goal, final_time, options, mc_fixed=mc,
@@ -329,3 +336,95 @@ def _guess_objective(model, start, goal, final_time, mc):
                                  np.zeros(n) if mc is None else mc)
     power = np.sum(tau ** 2, axis=0)
     return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
+
+
+def fastest_time(start, goal, *, mode='balanced', counterweights=None, robot=None, tol=1e-3,
+                 max_final_time=60.0, **solver_options):
+    """
+    Return the smallest motion time tf for which a plan within all limits exists.
+
+    The cycle-time question of a pick-and-place cell, and what to ask after a request
+    came back 'infeasible'. A coarse minimum-time direct solve (`direct.fastest_coarse_time`)
+    brackets the answer; a bisection of `plan` itself (feasible = a successful plan in the
+    given mode, every limit kept) refines it to `tol`.
+
+    Parameters
+    ----------
+    start, goal : array_like, shape (3,)
+        End-effector positions, m.
+    mode : {'balanced', 'fixed'}
+        As in `plan`.
+    counterweights : array_like, shape (n,), optional
+        As in `plan` (fixed mode).
+    robot : RobotParameters, optional
+        Default: the paper's robot with the default limits.
+    tol : float
+        Width of the final bracket, s (default 1 ms).
+    max_final_time : float
+        Largest tf tried, s.
+    **solver_options
+        Fields of `SolverOptions` for every plan of the bisection.
+
+    Returns
+    -------
+    float or None
+        Seconds (the feasible end of the final bracket); None if no tf up to
+        `max_final_time` is feasible. With no finite limit, every tf > 0 is feasible and
+        the answer is 0.0.
+
+    Raises
+    ------
+    ValueError
+        For a malformed request, as `plan`.
+
+    """
+    robot = paper_robot() if robot is None else robot
+    make_options(solver_options)
+    start, goal, _, mc = check_request(robot, start, goal, 1.0, mode, counterweights)
+    if not float(tol) > 0.0:
+        raise ValueError(f'tol must be > 0 s, got {tol}')
+    if not robot.has_limits or np.allclose(start, goal, rtol=0.0, atol=0.0):
+        return 0.0 if not robot.has_limits else _hold_time(robot, start, goal, mode,
+                                                           counterweights, solver_options)
+
+    def feasible(tf):
+        return plan(start, goal, tf, mode=mode, counterweights=counterweights, robot=robot,
+                    compare=False, **solver_options).success
+
+    lo, hi = _bracket(robot, start, goal, mc, feasible, max_final_time)
+    if hi is None:
+        return None
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if feasible(mid):
+            hi = mid
+        else:
+            lo = mid
+    return float(hi)
+
+
+def _hold_time(robot, start, goal, mode, counterweights, solver_options):
+    """A rest-to-rest 'move' to the same point: any tf works if the point can be held."""
+    result = plan(start, goal, 1.0, mode=mode, counterweights=counterweights, robot=robot,
+                  compare=False, **solver_options)
+    return 0.0 if result.success else None
+
+
+def _bracket(robot, start, goal, mc, feasible, max_final_time):
+    """Return (lo, hi): lo infeasible (or 0), hi feasible (None if none found)."""
+    estimate = None
+    if hasattr(direct, 'fastest_coarse_time'):
+        coarse = direct.fastest_coarse_time(robot, start, goal, mc_fixed=mc)
+        if coarse.status == 'success' and np.isfinite(coarse.final_time):
+            estimate = float(coarse.final_time)
+    if estimate is None:
+        estimate = 1.0
+    hi = estimate * (1.0 + BRACKET_STEP)
+    while not feasible(hi):
+        hi *= 1.0 + 4.0 * BRACKET_STEP
+        if hi > max_final_time:
+            return 0.0, None
+    lo = estimate * (1.0 - BRACKET_STEP)
+    while lo > MIN_BRACKET and feasible(lo):
+        hi, lo = lo, lo * (1.0 - 4.0 * BRACKET_STEP)
+    return (lo if lo > MIN_BRACKET else 0.0), hi
