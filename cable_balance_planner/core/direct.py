@@ -42,6 +42,7 @@ from .bvp import best_counterweights, minimum_jerk
 from .dynamics import (cable_jacobian, cable_tensions, generalized_force, robot_theta,
                        symbolic_robot)
 from .model import RobotModel
+from .robot import WORKSPACE_MARGIN
 
 STATUSES = ('success', 'infeasible', 'failed')
 # Largest limit violation (in units of the scales below) that still counts as feasible in
@@ -52,9 +53,11 @@ ELASTIC_WEIGHT = 1e3
 # Weight of J / J_scale against tf / tf_ref in the minimum-time NLP (regularises the
 # torques, which are otherwise not unique on a minimum-time arc).
 MIN_TIME_REGULARISATION = 1e-4
+# Iterations of the first attempt of a task with limits before the least-violation solve
+# takes over.
+PROBE_ITERATIONS = 40
 # IPOPT return statuses that mean "no feasible point was found".
-_INFEASIBLE = ('Infeasible_Problem_Detected', 'Restoration_Failed',
-               'Error_In_Step_Computation')
+_INFEASIBLE = ('Infeasible_Problem_Detected',)
 _LIMIT_UNITS = {'min_tension': 'N', 'max_tension': 'N', 'max_torque': 'N m',
                 'min_height': 'm'}
 
@@ -293,7 +296,8 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
         if k < intervals:
             nX, nW, nB, _ = lay.node(k + 1)
             defects += [x[nX] - X - h / 2.0 * (W + x[nW]), x[nW] - W - h / 2.0 * (B + x[nB])]
-    g = ca.vertcat(*defects, *motion, *limits)
+    # common subexpressions (J, J_dot of each node) shared by the motion and tension rows
+    g = ca.cse(ca.vertcat(*defects, *motion, *limits))
     if free_time:
         f = x[lay.i_tf] * (1.0 + MIN_TIME_REGULARISATION * cost)
     elif elastic:
@@ -371,6 +375,8 @@ class _Task:
         self.theta = robot_theta(robot).ravel()
         self.tau_s = robot.pulley_radius * robot.mass * robot.gravity
         self.force_s = robot.mass * robot.gravity
+        # the model holds below the anchors: the motion keeps the workspace margin to them
+        self.z_top = float(np.min(robot.P[:, 2])) - WORKSPACE_MARGIN
         if limits:
             self.t_min, self.t_max = robot.min_tension, robot.max_tension
             self.tau_max, self.z_min = robot.tau_max, robot.min_height
@@ -403,6 +409,7 @@ class _Task:
             sX, _, _, sT = lay.node(k)
             lbx[sT], ubx[sT] = -tau_lim, tau_lim
             lbx[sX.start + 2] = -np.inf if soft else self.z_min
+            ubx[sX.start + 2] = self.z_top
         for k, point in ((0, self.start), (m - 1, self.goal)):
             sX, sW, _, _ = lay.node(k)
             lbx[sX] = ubx[sX] = point
@@ -678,6 +685,16 @@ def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30,
 
 
 def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
+    """
+    Run the attempts of `solve_coarse`.
+
+    Without limits: from the guess, then from the lowered paths. With limits: from the guess
+    with at most `PROBE_ITERATIONS` iterations (a feasible task converges in far fewer;
+    IPOPT's own detection of infeasibility takes hundreds of expensive restoration
+    iterations), then the least-violation solve, which is always feasible and converges
+    reliably: it either leaves a violation (infeasible) or is itself the constrained optimum
+    (an exact penalty), which the original NLP then polishes from there.
+    """
     key = task.key()
     lay = _problem(*key)[0]
     p = np.concatenate([task.theta, [tf]])
@@ -688,100 +705,226 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
     else:
         mc0 = _mass_start(task, tf, mc_guess)
         motion = _minimum_jerk_guess(task, tf, mc0, lay.m)
-    attempts, iterations = [], 0
-    last = None
+    log = {'attempts': [], 'iterations': 0}
 
-    def attempt(name, x0, bnds=bounds):
-        nonlocal iterations, last
-        run = _run(task, key, x0, p, bnds, deadline, max_iter, tol)
-        iterations += run.iterations
-        attempts.append(f'{name}: {run.status}')
-        if run.status not in ('time_limit', 'not_finite'):
-            last = run
+    def attempt(name, run_key, x0, bnds, iterations=max_iter):
+        run = _run(task, run_key, x0, p, bnds, deadline, iterations, tol)
+        log['iterations'] += run.iterations
+        log['attempts'].append(f'{name}: {run.status}')
         return run
 
-    def starts():
-        yield 'guess', lambda: task.pack(lay, motion, mc0, tf)
-        if task.has_limits:
-            def from_relaxed():
-                run = attempt('without limits', task.pack(lay, motion, mc0, tf),
-                              task.bounds(lay, relaxed=True))
-                return run.x if run.converged else None
-            yield 'from the solution without limits', from_relaxed
-        z_low = max(task.z_min, 0.0) + 0.1
-        top = min(task.start[2], task.goal[2])
-        for fraction in (0.5, 1.0):
-            depth = fraction * (top - z_low)
-            if depth > 0.05:
-                yield f'lowered path ({depth:.2f} m)', (
-                    lambda d=depth: task.pack(lay, _lowered_guess(task, tf, mc0, lay.m, d),
-                                              mc0, tf))
+    def finish(run_key, run, status, message):
+        out = _solution(task, run_key, run, tf, status,
+                        f'{message} ({"; ".join(log["attempts"])})')
+        out.attempts, out.iterations = log['attempts'], log['iterations']
+        return out
 
-    for name, make in starts():
-        x0 = make()
-        if x0 is None:
-            continue
-        run = attempt(name, x0)
+    starts = [('guess', motion)]
+    z_low = max(task.z_min, 0.0) + 0.1
+    top = min(task.start[2], task.goal[2])
+    for fraction in (0.5, 1.0):
+        depth = fraction * (top - z_low)
+        if depth > 0.05:
+            starts.append((f'lowered path ({depth:.2f} m)',
+                           _lowered_guess(task, tf, mc0, lay.m, depth)))
+    first = None
+    for name, start_motion in starts:
+        x0 = task.pack(lay, start_motion, mc0, tf)
+        cap = min(max_iter, PROBE_ITERATIONS) if task.has_limits else max_iter
+        run = attempt(name, key, x0, bounds, cap)
         if run.converged:
-            return _finish(task, key, run, tf, 'success', 'converged', attempts, iterations)
+            return finish(key, run, 'success', 'converged')
+        first = first or run
         if run.status == 'time_limit':
-            break
-    if task.has_limits and not _late(deadline):
-        return _least_violation(task, tf, lay, motion, mc0, last, max_iter, tol, deadline,
-                                attempts, iterations)
-    message = ('no convergence within the time limit' if _late(deadline)
-               else 'IPOPT did not converge')
-    run = last or _Run(task.pack(lay, motion, mc0, tf), np.zeros(lay.n_g), math.nan,
-                       'time_limit', 0)
-    return _finish(task, key, run, tf, 'failed', message, attempts, iterations)
+            return finish(key, first, 'failed', 'no convergence within the time limit')
+        if not task.has_limits:
+            continue
+        # the least-violation solve decides, from the last iterate if it is usable
+        key_e = task.key(elastic=True)
+        lay_e = _problem(*key_e)[0]
+        x_e = np.zeros(lay_e.n_x)
+        x_e[:lay.i_slack] = run.x[:lay.i_slack] if run.status != 'not_finite' else x0
+        elastic = attempt('least violation', key_e, x_e, task.bounds(lay_e))
+        if not elastic.converged:
+            if elastic.status == 'time_limit':
+                return finish(key, first, 'failed', 'no convergence within the time limit')
+            continue
+        X, V, A, tau, mc = task.unpack(lay_e, elastic.x, tf)
+        size, worst = task.worst_violation(np.linspace(0.0, tf, lay.m), X, V, A, tau, mc)
+        if size > FEASIBILITY_TOL:
+            out = finish(key_e, elastic, 'infeasible', worst.message())
+            out.message, out.violation = worst.message(), worst
+            return out
+        polish = attempt('from the least-violation point', key, elastic.x[:lay.i_slack],
+                         bounds)
+        if polish.converged:
+            return finish(key, polish, 'success', 'converged')
+        return finish(key_e, elastic, 'success', 'converged (least-violation solve)')
+    return finish(key, first, 'failed', 'IPOPT did not converge')
 
 
-def _late(deadline):
-    return deadline is not None and time.perf_counter() >= deadline
+def mass_starts(robot, start, goal, final_time, count=3, seed=0):
+    """
+    Return start masses for `solve_coarse_multistart`, shape (k, n).
+
+    In order: the best masses for the minimum-jerk motion (least squares, as the default
+    start of `solve_coarse`), all zero, all at ``counterweight_max`` (or, if unbounded,
+    twice the largest least-squares mass and at least the end-effector mass), then
+    seeded random masses within those bounds, `count` in all.
+    """
+    task = _Task(robot, start, goal, None, 2, False)
+    lsq = _mass_start(task, float(final_time), None)
+    upper = robot.counterweight_max
+    if not math.isfinite(upper):
+        upper = max(2.0 * float(np.max(lsq)), robot.mass)
+    out = [lsq, np.zeros(robot.n_cables), np.full(robot.n_cables, upper)]
+    rng = np.random.default_rng(seed)
+    while len(out) < count:
+        out.append(rng.uniform(0.0, upper, robot.n_cables))
+    unique = []
+    for mc in out[:count]:
+        if not any(np.allclose(mc, u) for u in unique):
+            unique.append(mc)
+    return np.array(unique)
 
 
-def _finish(task, key, run, tf, status, message, attempts, iterations):
-    out = _solution(task, key, run, tf, status, f'{message} ({"; ".join(attempts)})')
-    out.attempts, out.iterations = attempts, iterations
+def solve_coarse_multistart(robot, start, goal, final_time, *, starts=3, time_limit=None,
+                            **options):
+    """
+    Balanced-mode `solve_coarse` from several start masses, keeping the lowest J.
+
+    J(mc) has several local minima for slow moves and for more than three cables; a few
+    starts (`mass_starts`) find the better basins.
+
+    Parameters
+    ----------
+    robot : RobotParameters
+        The robot, with its limits.
+    start, goal : array_like, shape (3,)
+        Rest positions, m.
+    final_time : float
+        Motion time tf, s.
+    starts : int or array_like, shape (k, n)
+        Number of starts from `mass_starts`, or the start masses themselves.
+    time_limit : float, optional
+        Wall-clock seconds for all starts together.
+    **options
+        Further keywords of `solve_coarse` (intervals, limits, max_iter, tol, guess).
+
+    Returns
+    -------
+    CoarseSolution
+        The successful solution of lowest J (else the first result); ``attempts`` lists
+        every start with its J, ``iterations`` and ``solve_time_ms`` cover all starts.
+
+    """
+    t_start = time.perf_counter()
+    if 'mc_fixed' in options or 'mc_guess' in options:
+        raise ValueError('solve_coarse_multistart is for the balanced mode: it sets the '
+                         'start masses itself')
+    if np.ndim(starts) == 0:
+        masses = mass_starts(robot, start, goal, final_time, int(starts))
+    else:
+        masses = np.asarray(starts, dtype=float).reshape(-1, robot.n_cables)
+    deadline = None if time_limit is None else t_start + float(time_limit)
+    best, first, log, iterations = None, None, [], 0
+    for mc in masses:
+        remaining = None if deadline is None else deadline - time.perf_counter()
+        if remaining is not None and remaining <= 0.0:
+            log.append(f'start {np.round(mc, 3).tolist()}: skipped (time limit)')
+            continue
+        result = solve_coarse(robot, start, goal, final_time, mc_guess=mc,
+                              time_limit=remaining, **options)
+        iterations += result.iterations
+        log.append(f'start {np.round(mc, 3).tolist()}: {result.status}, '
+                   f'J = {result.objective:.6g}')
+        first = first or result
+        if result.success and (best is None or result.objective < best.objective):
+            best = result
+    out = best or first
+    out.attempts, out.iterations = log, iterations
+    out.solve_time_ms = (time.perf_counter() - t_start) * 1e3
     return out
 
 
-def _least_violation(task, tf, lay, motion, mc0, last, max_iter, tol, deadline, attempts,
-                     iterations):
-    """Elastic solve: minimise the L1 violation of the limits, then decide feasibility."""
-    key_e = task.key(elastic=True)
-    lay_e = _problem(*key_e)[0]
-    p = np.concatenate([task.theta, [tf]])
-    x_start = last.x if last is not None else task.pack(lay, motion, mc0, tf)
-    x0 = np.zeros(lay_e.n_x)
-    x0[:lay.i_slack] = x_start[:lay.i_slack]
-    run_e = _run(task, key_e, x0, p, task.bounds(lay_e), deadline, max_iter, tol)
-    iterations += run_e.iterations
-    attempts.append(f'least violation: {run_e.status}')
-    if run_e.status in ('time_limit', 'not_finite') or not np.isfinite(run_e.f):
-        run = last or _Run(x_start, np.zeros(lay.n_g), math.nan, run_e.status, 0)
-        return _finish(task, task.key(), run, tf, 'failed',
-                       'no convergence' + (' within the time limit' if _late(deadline)
-                                           else ''), attempts, iterations)
-    X, V, A, tau, mc = task.unpack(lay_e, run_e.x, tf)
+def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_iter=500,
+                        tol=1e-6, time_limit=None, final_time_guess=None, check=True):
+    """
+    Coarse fastest feasible motion time: a minimum-time NLP with the robot's limits.
+
+    The same collocation, constraints and limits as `solve_coarse`, with tf a decision
+    variable; the objective is tf (1 + 1e-4 J / (tf (r m g)^2)), the small second term
+    making the torques unique. The result is then checked with `solve_coarse` at
+    tf (1 + 1e-3).
+
+    Parameters
+    ----------
+    robot : RobotParameters
+        The robot; at least one of its limits must be finite.
+    start, goal : array_like, shape (3,)
+        Rest positions, m.
+    mc_fixed : array_like, shape (n,), optional
+        Fixed counterweights, kg; None: balanced mode (masses optimised as well).
+    intervals : int
+        Collocation intervals.
+    max_iter : int
+        IPOPT iterations.
+    tol : float
+        IPOPT tolerance.
+    time_limit : float, optional
+        Wall-clock seconds for the whole call.
+    final_time_guess : float, optional
+        Start value of tf (default from the distance: 2 sqrt(d / (0.5 g)) + 0.2 s).
+    check : bool
+        Confirm the result by `solve_coarse` at 1.001 tf (its result is ``solution``).
+
+    Returns
+    -------
+    FastestTime
+
+    """
+    t_start = time.perf_counter()
+    task = _Task(robot, start, goal, mc_fixed, intervals, True)
+    deadline = None if time_limit is None else t_start + float(time_limit)
+
+    def done(status, message, tf=math.nan, solution=None, iterations=0):
+        return FastestTime(status, message, tf, solution, iterations,
+                           (time.perf_counter() - t_start) * 1e3)
+
+    if not task.has_limits:
+        return done('unbounded', 'no limit is finite: every motion time is feasible')
+    distance = float(np.linalg.norm(task.goal - task.start))
+    tf_ref = float(final_time_guess) if final_time_guess else (
+        2.0 * math.sqrt(distance / (0.5 * robot.gravity)) + 0.2)
+    key = task.key(free_time=True)
+    lay = _problem(*key)[0]
+    mc0 = _mass_start(task, tf_ref, None)
+    guess = _minimum_jerk_guess(task, tf_ref, mc0, lay.m)
+    x0 = task.pack(lay, guess, mc0, tf_ref, tf_ref)
+    p = np.concatenate([task.theta, [tf_ref]])
+    run = _run(task, key, x0, p, task.bounds(lay), deadline, max_iter, tol)
+    if not run.converged:
+        status = 'infeasible' if run.status in _INFEASIBLE else 'failed'
+        return done(status, f'the minimum-time NLP did not converge ({run.status})',
+                    iterations=run.iterations)
+    tf = float(run.x[lay.i_tf] * tf_ref)
+    if run.x[lay.i_tf] <= 1.01e-3:
+        return done('unbounded', f'the motion time shrank to the lower bound {tf:.3g} s: '
+                    'the limits do not bound it', iterations=run.iterations)
+    if not check:
+        return done('success', 'converged', tf, None, run.iterations)
+    X, V, A, tau, mc = task.unpack(lay, run.x, tf)
     t = np.linspace(0.0, tf, lay.m)
-    size, worst = task.worst_violation(t, X, V, A, tau, mc)
-    if size > FEASIBILITY_TOL:
-        # keep the least-violation motion, with the multipliers of its dynamics rows
-        run = _Run(np.concatenate([run_e.x[:lay.i_slack]]),
-                   np.concatenate([run_e.lam_g[:lay.i_limits],
-                                   np.zeros(lay.n_g - lay.i_limits)]), run_e.f,
-                   run_e.status, run_e.iterations)
-        out = _finish(task, task.key(), run, tf, 'infeasible', worst.message(), attempts,
-                      iterations)
-        out.message = worst.message()
-        out.violation = worst
-        return out
-    run = _run(task, task.key(), run_e.x[:lay.i_slack], p, task.bounds(lay), deadline,
-               max_iter, tol)
-    iterations += run.iterations
-    attempts.append(f'from the least-violation point: {run.status}')
-    status = 'success' if run.converged else 'failed'
-    return _finish(task, task.key(), run, tf, status,
-                   'converged' if run.converged else 'IPOPT did not converge', attempts,
-                   iterations)
+    tf_check = tf * 1.001
+    remaining = None if deadline is None else deadline - time.perf_counter()
+    solution = solve_coarse(robot, start, goal, tf_check, mc_fixed=mc_fixed,
+                            intervals=intervals, guess=(t * 1.001, X, V / 1.001,
+                                                        A / 1.001 ** 2, tau),
+                            mc_guess=None if mc_fixed is not None else mc,
+                            time_limit=remaining)
+    iterations = run.iterations + solution.iterations
+    if not solution.success:
+        return done('failed', f'the minimum-time solution {tf:.4g} s did not check: '
+                    f'solve_coarse at {tf_check:.4g} s gave {solution.status} '
+                    f'({solution.message})', tf, solution, iterations)
+    return done('success', 'converged', tf, solution, iterations)
