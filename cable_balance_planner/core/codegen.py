@@ -41,18 +41,25 @@ def jit_enabled():
     return os.environ.get('CABLE_BALANCE_PLANNER_JIT', '1') != '0'
 
 
-def compile_functions(functions, name, cflags=_CFLAGS):
+def compile_functions(functions, name, cflags=_CFLAGS, *, names=None, key_files=None):
     """
     Return `functions` compiled to C, or unchanged when that is not possible.
 
     Parameters
     ----------
-    functions : list of casadi.Function
-        Functions with distinct names.
+    functions : list of casadi.Function, or a callable returning one
+        Functions with distinct names. A callable is called only when the library must be
+        built (or cannot be used): with `names` and `key_files`, a cached library is
+        loaded without building the expressions at all.
     name : str
         Prefix of the generated file names.
     cflags : tuple of str
         Optimisation flags (``-shared -fPIC`` are added).
+    names : list of str, optional
+        The functions' names (needed with a callable).
+    key_files : list of str, optional
+        Source files whose text, with CasADi's version, the compiler and the flags, keys
+        the cache (needed with a callable); default: the generated C code.
 
     Returns
     -------
@@ -60,29 +67,44 @@ def compile_functions(functions, name, cflags=_CFLAGS):
         Function name -> casadi.Function (compiled or the original).
 
     """
-    originals = {f.name(): f for f in functions}
+    build = functions if callable(functions) else (lambda: functions)
     if not jit_enabled():
-        return originals
+        return {f.name(): f for f in build()}
     compiler = os.environ.get('CC') or shutil.which('cc') or shutil.which('gcc')
     if not compiler:
         _LOG.warning('no C compiler found; evaluating the model in CasADi (slower)')
-        return originals
-    generator = ca.CodeGenerator(name, {'with_header': False})
-    for f in functions:
-        generator.add(f)
-    source = generator.dump()
+        return {f.name(): f for f in build()}
     cflags = tuple(cflags) + tuple(f for f in _LINK_FLAGS if f not in cflags)
-    key = hashlib.sha256('\n'.join([source, ca.__version__, compiler, *cflags])
+    built, source = None, None
+    if key_files:
+        texts = [name]
+        for path in key_files:
+            with open(path) as stream:
+                texts.append(stream.read())
+    else:
+        built = build()
+        source = _source(built, name)
+        texts = [source]
+    key = hashlib.sha256('\n'.join([*texts, ca.__version__, compiler, *cflags])
                          .encode()).hexdigest()[:16]
     library = os.path.join(cache_dir(), f'{name}_{key}.so')
     try:
         if not os.path.exists(library):
-            _build(compiler, source, library, cflags)
-        return {f.name(): ca.external(f.name(), library) for f in functions}
+            built = built or build()
+            _build(compiler, source or _source(built, name), library, cflags)
+        return {f: ca.external(f, library) for f in (names or [f.name() for f in built])}
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         _LOG.warning('compiling the model failed (%s); evaluating it in CasADi (slower)',
                      str(error).strip().splitlines()[-1] if str(error).strip() else error)
-        return originals
+        return {f.name(): f for f in (built or build())}
+
+
+def _source(functions, name):
+    """Return the generated C code of `functions`."""
+    generator = ca.CodeGenerator(name, {'with_header': False})
+    for f in functions:
+        generator.add(f)
+    return generator.dump()
 
 
 def _build(compiler, source, library, cflags):

@@ -38,9 +38,9 @@ import time
 import casadi as ca
 import numpy as np
 
-from .guess import best_counterweights, minimum_jerk
 from .dynamics import (cable_jacobian, cable_tensions, generalized_force, robot_theta,
                        symbolic_robot)
+from .guess import best_counterweights, minimum_jerk
 from .model import RobotModel
 from .robot import WORKSPACE_MARGIN
 

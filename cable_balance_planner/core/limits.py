@@ -38,9 +38,10 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from . import codegen, dynamics
 from .codegen import compile_functions
 from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
-                       inertia_matrix, jacobian_rate, pulley_angles, robot_theta,
+                       jacobian_rate, pulley_angles, robot_theta,
                        symbolic_robot)
 from .model import column
 from .pmp import CanonicalSystem, N_CORE, split_state
@@ -133,8 +134,19 @@ def augmented_hamiltonian(y, tau, mc, robot, lim):
     return ca.sumsqr(tau) + barrier + ca.dot(psi_1, X_dot) + ca.dot(psi_2, X_ddot)
 
 
+# Names of the compiled functions of `_limit_functions`.
+FUNCTION_NAMES = ('affine', 'inner_jac', 'f', 'f_jac', 'trajectory', 'margins')
+
+
 @lru_cache(maxsize=None)
 def _limit_functions(n):
+    """Compiled functions of the constrained system for n cables (loaded from the cache)."""
+    files = [__file__, dynamics.__file__, codegen.__file__]
+    return compile_functions(lambda: _build_limit_functions(n), f'cbp_limits_{n}',
+                             cflags=LIMITS_CFLAGS, names=FUNCTION_NAMES, key_files=files)
+
+
+def _build_limit_functions(n):
     robot, theta = symbolic_robot(n)
     n_y = N_CORE + n
     y, mc, tau = ca.SX.sym('y', n_y), ca.SX.sym('mc', n), ca.SX.sym('tau', n)
@@ -166,7 +178,7 @@ def _limit_functions(n):
                      pulley_angles(X, robot), cable_tensions(X, X_dot, X_ddot, tau, mc, robot)]),
         ca.Function('margins', args, [g]),
     ]
-    return compile_functions(functions, f'cbp_limits_{n}', cflags=LIMITS_CFLAGS)
+    return functions
 
 
 def _relaxed_log(g, delta):
@@ -322,7 +334,7 @@ class ConstrainedSystem:
         return tau.T
 
     def _affine(self, y, mc):
-        """q (m, n), A (m, k, n) and b (m, k) of the margins g = A tau + b at states y."""
+        """Return q (m, n), A (m, k, n), b (m, k): the margins g = A tau + b at states y."""
         n, m = self.n_cables, y.shape[1]
         q, A, b = self._fns['affine'](y, column(mc), self.theta, self.lim)
         k = self._w.size

@@ -12,14 +12,27 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from . import codegen, dynamics
 from .codegen import compile_functions
 from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
                        generalized_force, jacobian_rate, minimum_norm_torques, pulley_angles,
                        robot_theta, symbolic_robot)
 
 
+# Names of the compiled functions of `_model_functions`.
+FUNCTION_NAMES = ('kinematics', 'inverse_dynamics', 'inverse_dynamics_mc', 'forward_dynamics',
+                  'cable_tensions')
+
+
 @lru_cache(maxsize=None)
 def _model_functions(n):
+    """Compiled functions for n cables (loaded from the cache without rebuilding them)."""
+    return compile_functions(lambda: _build_model_functions(n), f'cbp_model_{n}',
+                             names=FUNCTION_NAMES,
+                             key_files=[__file__, dynamics.__file__, codegen.__file__])
+
+
+def _build_model_functions(n):
     robot, theta = symbolic_robot(n)
     X, X_dot, X_ddot = ca.SX.sym('X', 3), ca.SX.sym('X_dot', 3), ca.SX.sym('X_ddot', 3)
     tau, mc = ca.SX.sym('tau', n), ca.SX.sym('mc', n)
@@ -38,7 +51,7 @@ def _model_functions(n):
         ca.Function('cable_tensions', [X, X_dot, X_ddot, tau, mc, theta],
                     [cable_tensions(X, X_dot, X_ddot, tau, mc, robot)]),
     ]
-    return compile_functions(functions, f'cbp_model_{n}')
+    return functions
 
 
 def column(v):

@@ -5,13 +5,14 @@ import time
 
 import numpy as np
 
-from .bvp import active_set, SolverOptions
+from . import direct
+from .bvp import active_set, budget_message, SolverOptions
 from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                            solve_with_limits)
-from . import direct
 from .direct import solve_coarse
 from .guess import coarse_guess, minimum_jerk
 from .limit_check import check_limits, dense_times, violation_message
+from .limits import ConstrainedSystem
 from .model import RobotModel
 from .pmp import CanonicalSystem, N_CORE
 from .result import minimum_tensions, objective, PlanResult
@@ -21,6 +22,12 @@ MODES = ('balanced', 'fixed')
 # Share of the time budget the fast path (the unconstrained indirect solve from the
 # minimum-jerk guess) may use before the globalisation takes over.
 FAST_PATH_SHARE = 0.5
+# The barrier continuation starts from the unconstrained optimum when its worst violation
+# is at most this fraction of the limit's scale (m g for tensions, the limit for torques,
+# 1 m for the floor), with at most BARRIER_SHARE of the time left; beyond, the coarse
+# direct solve gives the guess.
+SMALL_VIOLATION = 0.2
+BARRIER_SHARE = 0.5
 # Relative half-width of the first bracket of `fastest_time` around the coarse estimate,
 # and the shortest tf it tries, s.
 BRACKET_STEP = 0.03
@@ -114,8 +121,9 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     options = make_options(solver_options)
     start, goal, final_time, mc = check_request(robot, start, goal, final_time, mode,
                                                 counterweights)
-    deadline = t0 + options.time_budget
-    system, model = CanonicalSystem(robot), RobotModel(robot)
+    system, model = load_models(robot)
+    # the budget starts once the compiled model is loaded (its one-time build excluded)
+    deadline = time.perf_counter() + options.time_budget
     result = solve_plan(system, model, start, goal, final_time, mode, mc, options, deadline)
     if compare and result.success:
         t1 = time.perf_counter()
@@ -123,6 +131,19 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
         result.compare_time_ms = (time.perf_counter() - t1) * 1e3
     result.solve_time_ms = (time.perf_counter() - t0) * 1e3
     return result
+
+
+def load_models(robot):
+    """
+    Return the CanonicalSystem and RobotModel of `robot`, the limits' functions loaded too.
+
+    The first call for a number of cables compiles the model once (5-60 s; cached on
+    disk): `codegen` logs it.
+    """
+    system, model = CanonicalSystem(robot), RobotModel(robot)
+    if robot.has_limits:
+        ConstrainedSystem(robot, 1.0, 1.0)
+    return system, model
 
 
 def make_options(solver_options):
@@ -196,27 +217,43 @@ def solve_plan(system, model, start, goal, final_time, mode, mc, options, deadli
     bvp = solve_balancing(system, model, start, goal, final_time, options, mc_fixed=mc,
                           mc_max=mc_max, deadline=min(deadline, fast_deadline))
     result = _result(bvp, system, model, start, goal, final_time, mode)
+    constrained, unconstrained_violation = None, None
     if result.success:
         check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
         if check.feasible:
             return _with_check(result, check)
-        constrained = _solve_constrained(model, start, goal, final_time, mode, mc, options,
-                                         deadline, result.objective, guess=bvp)
-        if constrained.success:
-            return constrained
         unconstrained_violation = violation_message(check.worst)
-    else:
-        unconstrained_violation = None
+        if -check.worst['relative'] <= SMALL_VIOLATION:
+            # a small violation: the barrier continuation from this optimum, with a share
+            # of what is left so that the globalisation keeps its time
+            share = time.perf_counter() + BARRIER_SHARE * (deadline - time.perf_counter())
+            constrained = _solve_constrained(model, start, goal, final_time, mode, mc,
+                                             options, share, result.objective, guess=bvp)
+            if constrained.success:
+                return constrained
     globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
                              deadline)
     if globalised is not None:
         return globalised
-    failed = result if not result.success else constrained
-    if unconstrained_violation and failed.status != 'time_budget':
-        failed.status = 'limits'
-        failed.message = (f'no plan within the limits was found ({failed.message}); the '
-                          f'unconstrained optimum: {unconstrained_violation}')
-    return failed
+    failed = constrained or result
+    if time.perf_counter() >= deadline:
+        return _failure(failed, 'time_budget', budget_message(options))
+    if unconstrained_violation:
+        return _failure(failed, 'limits', f'no plan within the limits was found '
+                        f'({failed.message}); the unconstrained optimum: '
+                        f'{unconstrained_violation}')
+    if failed.status == 'time_budget':
+        # a share of the budget ran out, then the coarse solve failed too
+        return _failure(failed, 'no_convergence', 'neither the indirect method nor the '
+                        'coarse direct solve converged')
+    return _failure(failed, failed.status, failed.message)
+
+
+def _failure(result, status, message):
+    """Turn a result into a failure with `status` and `message` (no masses)."""
+    result.success, result.status, result.message = False, status, message
+    result.counterweights = None
+    return result
 
 
 def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadline, J_ref,
@@ -276,7 +313,7 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
 
 
 def _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline):
-    """The result of a request that no motion within the limits can satisfy."""
+    """Build the result of a request that no motion within the limits can satisfy."""
     result = PlanResult(success=False, status='infeasible', message=coarse.message,
                         mode=mode, start=start, goal=goal, final_time=final_time,
                         robot=robot, counterweights=None)
@@ -404,7 +441,7 @@ def fastest_time(start, goal, *, mode='balanced', counterweights=None, robot=Non
 
 
 def _hold_time(robot, start, goal, mode, counterweights, solver_options):
-    """A rest-to-rest 'move' to the same point: any tf works if the point can be held."""
+    """Return 0 if the point can be held at rest within the limits (any tf works), else None."""
     result = plan(start, goal, 1.0, mode=mode, counterweights=counterweights, robot=robot,
                   compare=False, **solver_options)
     return 0.0 if result.success else None

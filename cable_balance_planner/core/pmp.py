@@ -43,6 +43,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from . import codegen, dynamics
 from .codegen import compile_functions
 from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
                        inertia_matrix, jacobian_rate, pulley_angles, robot_theta,
@@ -89,8 +90,18 @@ def canonical_rhs(y, mc, robot):
     return ca.substitute(f, tau, optimal_torques(y, mc, robot))
 
 
+# Names of the compiled functions of `_canonical_functions`.
+FUNCTION_NAMES = ('f', 'f_jac', 'tau', 'psi_2', 'H', 'trajectory')
+
+
 @lru_cache(maxsize=None)
 def _canonical_functions(n):
+    """Compiled functions for n cables (loaded from the cache without rebuilding them)."""
+    return compile_functions(lambda: _build_canonical_functions(n), f'cbp_canonical_{n}', names=FUNCTION_NAMES,
+                             key_files=[__file__, dynamics.__file__, codegen.__file__])
+
+
+def _build_canonical_functions(n):
     robot, theta = symbolic_robot(n)
     n_y = N_CORE + n
     y, mc = ca.SX.sym('y', n_y), ca.SX.sym('mc', n)
@@ -107,7 +118,7 @@ def _canonical_functions(n):
         ca.Function('H', [y, tau, mc, theta], [H, ca.gradient(H, tau)]),
         ca.Function('trajectory', [y, mc, theta], trajectory_outputs(y, mc, robot)),
     ]
-    return compile_functions(functions, f'cbp_canonical_{n}')
+    return functions
 
 
 def trajectory_outputs(y, mc, robot):

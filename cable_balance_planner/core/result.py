@@ -114,7 +114,8 @@ class PlanResult:
     success : bool
     status : str
         'success' or a failure word ('time_budget', 'max_nodes', 'singular_jacobian',
-        'boundary_conditions', 'diverged', 'active_set', 'infeasible', 'limits').
+        'boundary_conditions', 'diverged', 'active_set', 'infeasible', 'limits',
+        'no_convergence').
     message : str
     mode : str
         'balanced' or 'fixed'.
