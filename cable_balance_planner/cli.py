@@ -8,10 +8,11 @@ import argparse
 import json
 import os
 import sys
+import time
 
 from .core.config import config_from_params, load_config
-from .core.planner import plan
-from .core.report import format_table, to_json_dict
+from .core.planner import fastest_time, plan
+from .core.report import format_table, limits_of, to_json_dict
 from .plots import plan_name, require_matplotlib, write_figures
 
 
@@ -31,8 +32,11 @@ def build_parser():
                    help='start position of the end effector, m')
     p.add_argument('--goal', nargs=3, type=float, required=True, metavar=('X', 'Y', 'Z'),
                    help='goal position of the end effector, m')
-    p.add_argument('--final-time', type=float, required=True, metavar='TF',
-                   help='motion time tf, s')
+    p.add_argument('--final-time', type=float, metavar='TF',
+                   help='motion time tf, s (required unless --fastest)')
+    p.add_argument('--fastest', action='store_true',
+                   help='print the fastest motion time tf for which a plan within all limits '
+                        'exists (to 1 ms), instead of planning')
     p.add_argument('--mode', choices=('balanced', 'fixed'),
                    help='balanced: optimise the counterweights; fixed: use --counterweights '
                         "(default: the config's mode)")
@@ -70,6 +74,10 @@ def main(argv=None):
             counterweights = config.params['counterweights']
         if args.samples < 2:
             raise ValueError(f'--samples must be >= 2, got {args.samples}')
+        if args.fastest:
+            return print_fastest(args, mode, counterweights, config)
+        if args.final_time is None:
+            raise ValueError('--final-time is required (or ask for --fastest)')
         result = plan(args.start, args.goal, args.final_time, mode=mode,
                       counterweights=counterweights, robot=config.robot,
                       compare=not args.no_compare, **config.options.__dict__)
@@ -84,6 +92,27 @@ def main(argv=None):
     if not result.success:
         return 1
     return 0 if args.plot is None else write_plots(args.plot, result, config)
+
+
+def print_fastest(args, mode, counterweights, config):
+    """Print the fastest feasible motion time of the request; return the exit code."""
+    t0 = time.perf_counter()
+    tf = fastest_time(args.start, args.goal, mode=mode, counterweights=counterweights,
+                      robot=config.robot, **config.options.__dict__)
+    elapsed = (time.perf_counter() - t0) * 1e3
+    status = 'success' if tf is not None else 'infeasible'
+    if args.json:
+        json.dump({'status': status, 'mode': mode, 'start': list(args.start),
+                   'goal': list(args.goal), 'fastest_feasible_time': tf,
+                   'limits': limits_of(config.robot), 'solve_time_ms': elapsed}, sys.stdout,
+                  allow_nan=False)
+        sys.stdout.write('\n')
+    elif tf is None:
+        print(f'no motion time up to 60 s keeps the limits ({mode} mode)')
+    else:
+        print(f'fastest feasible motion time: {tf:.3f} s ({mode} mode, '
+              f'{elapsed / 1e3:.1f} s to find)')
+    return 0 if tf is not None else 1
 
 
 def write_plots(out_dir, result, config):

@@ -35,7 +35,10 @@ CONTINUATION_LADDERS = ((0.5, 0.75, 1.0), (0.7, 0.85, 1.0), (1.3, 1.15, 1.0))
 BARRIER_LADDER = (1e-3, 1e-5)
 COARSE_BARRIER_LADDER = (1e-2, 1e-3, 1e-4, 1e-5)
 # Mesh limit of a barrier step: a step that needs more has lost its way.
-BARRIER_NODES = 400
+BARRIER_NODES = 1500
+# The continuation stops early once the last two steps show that the barrier raises J by
+# less than this, relative (J_eps - J ~ c eps): half the 1e-4 the plans promise.
+BARRIER_ACCURACY = 5e-5
 # Heavier barrier tried when the first step of the ladder fails.
 FIRST_FALLBACK_EPS = 1e-2
 # Steps inserted (geometric means) between two barrier weights when a step fails.
@@ -291,7 +294,8 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
             mc, free = np.asarray(mc_fixed, dtype=float), np.zeros(system_at(1.0).n_cables,
                                                                    bool)
         y = initial_guess(system_at(ladder[0]), model, start, goal, tf, mc, t)
-    state = {'t': t, 'y': y, 'mc': mc, 'free': free, 'eps': None, 'iterations': 0}
+    state = {'t': t, 'y': y, 'mc': mc, 'free': free, 'eps': None, 'iterations': 0,
+             'history': [], 'best': None}
 
     def step(eps):
         system = system_at(eps)
@@ -301,8 +305,18 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         state['iterations'] += result.iterations
         if result.status == 'success':
             state.update(t=result.sol.x, y=result.sol.y, mc=result.mc, free=result.free,
-                         eps=eps)
+                         eps=eps, best=(result, system))
+            J = objective(system, result.sol.sol, result.mc, result.sol.x)
+            state['history'].append((eps, J))
         return result, system
+
+    def accurate():
+        """Whether the last two steps show the barrier's excess in J below the target."""
+        if len(state['history']) < 2:
+            return state['eps'] == ladder[-1]
+        (e0, J0), (e1, J1) = state['history'][-2:]
+        excess = abs(J0 - J1) * e1 / (e0 - e1)      # J_eps - J_0 ~ c eps
+        return excess <= BARRIER_ACCURACY * abs(J1) or state['eps'] == ladder[-1]
 
     # a first step that fails is tried again with a heavier, smoother barrier
     for eps in (ladder[0], FIRST_FALLBACK_EPS):
@@ -310,7 +324,7 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         if result.status in ('success', 'time_budget'):
             break
     for eps in ladder[1:]:
-        if result.status != 'success':
+        if result.status != 'success' or accurate():
             break
         pending = [eps]
         for _ in range(BARRIER_BISECTIONS + 1):
@@ -323,7 +337,9 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
                     break
             else:
                 pending.append(np.sqrt(state['eps'] * pending[-1]))
-    if result.status == 'success' and state['eps'] != ladder[-1]:
+    if state['best'] is not None and accurate():
+        result, system = state['best']
+    elif result.status == 'success':
         result.status = 'limits'
         result.message = (f"the continuation in the limits' barrier weight stopped at "
                           f"eps = {state['eps']:.2g} before {ladder[-1]:g}")

@@ -30,14 +30,30 @@ def summary(result):
         'min_tension': float(np.min(result.min_tension)) if feasible_data else None,
         'min_tension_per_cable': result.min_tension,
         'min_tension_time': result.min_tension_time,
+        'max_tension_per_cable': result.max_tension,
+        'max_abs_torque': result.max_abs_torque,
         'tension_feasible': result.tension_feasible,
+        'limits_feasible': result.limits_feasible,
+        'limits': limits_of(result.robot),
+        'active_limits': list(result.active_limits),
+        'constrained': result.constrained,
+        'fastest_feasible_time': result.fastest_feasible_time,
         'active_bounds': list(result.active_bounds),
         'dJ_dmc': result.dJ_dmc,
+        'unbalanced_status': result.unbalanced_status,
+        'optimality_check': result.optimality_check,
         'solve_time_ms': result.solve_time_ms,
+        'compare_time_ms': result.compare_time_ms,
         'iterations': result.iterations,
         'nodes': result.nodes,
         'max_residual': result.max_residual,
     })
+
+
+def limits_of(robot):
+    """The robot's limits, JSON-ready (None for a limit that is off)."""
+    return _clean({'min_tension': robot.min_tension, 'max_tension': robot.max_tension,
+                   'max_torque': list(robot.max_torque), 'min_height': robot.min_height})
 
 
 def to_json_dict(result, samples=101):
@@ -59,6 +75,8 @@ def format_table(result):
              f'mode {result.mode}: {result.status}']
     if not result.success:
         lines.append(f'  {result.message}')
+        if result.fastest_feasible_time is not None:
+            lines.append(f'  fastest feasible motion time {result.fastest_feasible_time:.3f} s')
         return '\n'.join(lines)
     J0 = result.objective_unbalanced
     lines += [
@@ -71,13 +89,27 @@ def format_table(result):
         '  min tension                 ' + '  '.join(
             f'T{i + 1} = {T:.2f} N @ {t:.3f} s' for i, (T, t) in
             enumerate(zip(result.min_tension, result.min_tension_time))),
-        f'  tension feasible            {"yes" if result.tension_feasible else "NO"}'
-        f' (>= {result.robot.min_tension:g} N)',
+        '  max |torque|                ' + '  '.join(
+            f'tau{i + 1} = {v:.3f}' for i, v in enumerate(result.max_abs_torque)) + ' N m',
+        f'  limits                      {"kept" if result.limits_feasible else "VIOLATED"}'
+        f' ({_limits_text(result.robot)})',
+        '  active limits               ' + (', '.join(
+            f"{a['limit']}{'' if a['cable'] is None else ' cable ' + str(a['cable'])} "
+            f"{a['t_start']:.3f}-{a['t_end']:.3f} s" for a in result.active_limits[:6])
+            + (' ...' if len(result.active_limits) > 6 else '') or 'none'),
         f'  solve time                  {result.solve_time_ms:.1f} ms '
         f'({result.iterations} iterations, {result.nodes} nodes, '
         f'max residual {result.max_residual:.1e})',
     ]
     return '\n'.join(lines)
+
+
+def _limits_text(robot):
+    tau = sorted(set(robot.max_torque))
+    parts = [f'T in [{robot.min_tension:g}, {robot.max_tension:g}] N',
+             f"|tau| <= {', '.join(f'{v:g}' for v in tau)} N m",
+             f'z >= {robot.min_height:g} m']
+    return '; '.join(parts)
 
 
 def _vector(v):

@@ -1,0 +1,217 @@
+"""
+Physical limits inside the optimal control: the constrained control law and its solutions.
+
+The comparisons with the independent direct method are in test_limits_crosscheck.py; these
+tests check the pieces: the control law is the minimiser of the augmented Hamiltonian, its
+Jacobians are exact, the limits hold on a dense sampling, the sensitivity -mu(tf) is the
+derivative of re-solved objectives, and plans without an active limit are exactly the
+unconstrained optimum.
+"""
+
+import math
+
+from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core.limits import ConstrainedSystem
+from cable_balance_planner.core.model import RobotModel
+from cable_balance_planner.core.report import to_json_dict
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from scipy.optimize import minimize
+
+PATH1 = ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0)
+UNLIMITED = RobotParameters().without_limits()
+
+
+@pytest.fixture(scope='module')
+def path1_unconstrained():
+    return plan(*PATH1, mode='fixed', robot=UNLIMITED, compare=False)
+
+
+@pytest.fixture(scope='module')
+def path1_min_tension_5():
+    robot = RobotParameters(min_tension=5.0)
+    return {mode: plan(*PATH1, mode=mode, robot=robot) for mode in ('fixed', 'balanced')}
+
+
+def dense(result, points=4001):
+    return result.evaluate(np.linspace(0.0, result.final_time, points))
+
+
+def generalized_force(robot, tr, mc):
+    """-J^T tau must equal M_t X_ddot + N_t + G_t: the motion's inverse dynamics."""
+    model = RobotModel(robot)
+    tau_min_norm = model.inverse_dynamics(tr.X, tr.X_dot, tr.X_ddot, mc)
+    P = robot.P
+    D = tr.X.T[:, None, :] - P[None]                       # (m, n, 3)
+    J = D / np.linalg.norm(D, axis=2, keepdims=True)
+    return np.einsum('mni,nm->im', J, tr.tau), np.einsum('mni,nm->im', J, tau_min_norm)
+
+
+def test_no_active_limit_gives_exactly_the_unconstrained_optimum():
+    """Balanced Path 1 keeps T >= 0 and z >= 0 by itself: the same plan as without limits."""
+    limited = plan(*PATH1, compare=False)
+    free = plan(*PATH1, robot=UNLIMITED, compare=False)
+    assert limited.success and not limited.constrained and limited.limits_feasible
+    assert limited.objective == pytest.approx(free.objective, rel=1e-6)
+    assert_allclose(limited.counterweights, free.counterweights, atol=1e-9)
+    assert limited.active_limits == []
+
+
+def test_unbalanced_path1_keeps_every_cable_taut(path1_unconstrained):
+    """Unbalanced, cable 2 would push at t = 0; with T_min = 0 no cable pushes."""
+    assert np.min(path1_unconstrained.min_tension) < -0.05
+    result = plan(*PATH1, mode='fixed')
+    assert result.success and result.limits_feasible and result.constrained
+    assert np.min(dense(result).T) >= -1e-6
+    # the constrained optimum costs (a little) more
+    assert result.objective >= path1_unconstrained.objective * (1 - 1e-9)
+    assert result.objective <= path1_unconstrained.objective * (1 + 1e-4)
+
+
+@pytest.mark.parametrize('mode', ['fixed', 'balanced'])
+def test_min_tension_5_holds_densely_and_costs_more(path1_min_tension_5, path1_unconstrained,
+                                                   mode):
+    result = path1_min_tension_5[mode]
+    assert result.success, result.message
+    tr = dense(result)
+    assert np.min(tr.T) >= 5.0 - 1e-6
+    assert result.limits_feasible and result.constrained
+    reference = path1_unconstrained if mode == 'fixed' else plan(
+        *PATH1, robot=UNLIMITED, compare=False)
+    assert result.objective > reference.objective
+    active = [a for a in result.active_limits if a['limit'] == 'min_tension']
+    assert active and all(a['cable'] == 2 for a in active)
+    assert active[0]['t_start'] == 0.0
+    # the published torques are the inverse dynamics of the published motion
+    force, force_id = generalized_force(result.robot, tr, result.counterweights)
+    assert_allclose(force, force_id, atol=1e-9)
+
+
+def test_binding_torque_limit(path1_unconstrained):
+    peak = float(np.max(np.abs(dense(path1_unconstrained).tau)))
+    robot = RobotParameters(max_torque=0.9 * peak, min_tension=-math.inf)
+    result = plan(*PATH1, mode='fixed', robot=robot, compare=False)
+    assert result.success, result.message
+    assert np.max(np.abs(dense(result).tau)) <= 0.9 * peak + 1e-6
+    assert result.objective > path1_unconstrained.objective
+    assert any(a['limit'] == 'max_torque' for a in result.active_limits)
+    assert np.max(result.max_abs_torque) <= 0.9 * peak + 1e-6
+
+
+def constrained_state(result, weight=1e-3, points=7):
+    robot = result.robot
+    system = ConstrainedSystem(robot, weight, 1e-4)
+    t = np.linspace(0.0, result.final_time, points)
+    return system, result.state(t), np.asarray(result.counterweights)
+
+
+def test_control_law_minimises_the_augmented_hamiltonian(path1_min_tension_5):
+    system, y, mc = constrained_state(path1_min_tension_5['fixed'])
+    tau = system.control_law(y, mc)
+    q, A, b = system._affine(y, mc)
+
+    def H(x, k):
+        g = A[k] @ x + b[k]
+        from cable_balance_planner.core.limits import _relaxed_log
+        return x @ x + q[k] @ x + _relaxed_log(g, system._delta)[0] @ system._w
+
+    for k in range(y.shape[1]):
+        best = minimize(H, -0.5 * q[k], args=(k,), method='BFGS', options={'gtol': 1e-12})
+        assert H(tau[:, k], k) <= best.fun + 1e-12
+        assert_allclose(tau[:, k], best.x, atol=1e-6)
+
+
+@pytest.mark.parametrize('n_cables', [3, 4])
+def test_constrained_jacobians_match_finite_differences(n_cables):
+    if n_cables == 3:
+        robot = RobotParameters(min_tension=5.0, max_tension=60.0, max_torque=0.9,
+                                min_height=0.2)
+    else:
+        robot = RobotParameters(anchors=((-1, -1, 1.6), (1, -1, 1.6), (1, 1, 1.6), (-1, 1, 1.6)),
+                                min_tension=2.0, max_torque=1.5, min_height=0.2)
+    base = plan((0.3, -0.2, 1.0), (-0.2, 0.3, 0.6), 1.0, mode='fixed',
+                counterweights=[0.5] * n_cables, robot=robot.without_limits(), compare=False)
+    system = ConstrainedSystem(robot, 1e-2, 1e-3)
+    y = base.state(np.linspace(0.0, 1.0, 5))
+    mc = np.full(n_cables, 0.5)
+    df_dy, df_dmc = system.fun_jac(y, mc)
+    h = 1e-6
+    for i in range(system.n_y):
+        e = np.zeros_like(y)
+        e[i] = h * (1.0 + np.abs(y[i]))
+        fd = (system.fun(y + e, mc) - system.fun(y - e, mc)) / (2 * e[i])
+        assert_allclose(df_dy[:, i], fd, rtol=1e-5, atol=1e-6 * (1 + np.abs(fd).max()))
+    for j in range(n_cables):
+        e = np.zeros(n_cables)
+        e[j] = h
+        fd = (system.fun(y, mc + e) - system.fun(y, mc - e)) / (2 * h)
+        assert_allclose(df_dmc[:, j], fd, rtol=1e-5, atol=1e-6 * (1 + np.abs(fd).max()))
+
+
+def test_sensitivity_with_active_limits_is_the_derivative_of_resolved_objectives():
+    """Fixed mode with T_min = 5 N active: -mu(tf) = dJ/dmc, against re-solves at mc +- h."""
+    robot = RobotParameters(min_tension=5.0)
+    mc = np.array([0.6, 0.2, 1.5])
+    options = {'compare': False, 'tol': 1e-6, 'time_budget': 20.0}
+    base = plan(*PATH1, mode='fixed', counterweights=mc, robot=robot, **options)
+    assert base.success and base.constrained
+    h = 1e-3
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h
+        up, down = (plan(*PATH1, mode='fixed', counterweights=mc + s * e, robot=robot,
+                         **options) for s in (1, -1))
+        assert up.success and down.success, (up.message, down.message)
+        fd = (up.objective - down.objective) / (2 * h)
+        assert base.dJ_dmc[i] == pytest.approx(fd, rel=2e-3, abs=2e-5)
+
+
+def test_balanced_with_active_limits_is_stationary_in_the_free_masses(path1_min_tension_5):
+    result = path1_min_tension_5['balanced']
+    free = [i for i in range(3) if i not in result.active_bounds]
+    assert free
+    assert_allclose(result.dJ_dmc[free], 0.0, atol=1e-6)
+
+
+def test_counterweight_max_zero_holds_every_mass_at_zero():
+    result = plan(*PATH1, robot=RobotParameters(counterweight_max=0.0))
+    assert result.success and result.mode == 'balanced'
+    assert result.counterweights.tolist() == [0.0, 0.0, 0.0]
+    assert result.active_bounds == [0, 1, 2]
+    assert result.objective == pytest.approx(result.objective_unbalanced, rel=1e-9)
+
+
+def test_masses_are_exactly_within_their_bounds():
+    robot = RobotParameters(counterweight_max=1.0)
+    result = plan(*PATH1, robot=robot)
+    assert result.success
+    assert np.all(result.counterweights >= 0.0) and np.all(result.counterweights <= 1.0)
+    assert 1.0 in result.counterweights.tolist()
+
+
+def test_failed_results_carry_no_counterweights():
+    result = plan(*PATH1, time_budget=1e-3)
+    assert not result.success and result.status == 'time_budget'
+    assert result.counterweights is None
+    out = to_json_dict(result)
+    assert out['counterweights'] is None and 'trajectory' not in out
+
+
+def test_solve_time_is_the_whole_call_and_the_budget_covers_the_comparison():
+    result = plan(*PATH1, time_budget=2.0)
+    assert result.success and result.objective_unbalanced is not None
+    assert 0.0 < result.compare_time_ms < result.solve_time_ms
+
+
+def test_floor_holds_on_a_slow_move_that_would_dive():
+    """A slow move whose unconstrained optimum dives below z = 0 stays above the floor."""
+    start, goal, tf = (-0.272, 0.214, 0.157), (-0.087, 0.062, 0.315), 5.174
+    free = plan(start, goal, tf, mode='fixed', robot=UNLIMITED, compare=False)
+    assert free.success and np.min(dense(free).X[2]) < -0.05
+    # a pure state constraint of order two: its barrier needs a fine mesh (seconds)
+    result = plan(start, goal, tf, mode='fixed', compare=False, time_budget=30.0)
+    assert result.success, result.message
+    assert np.min(dense(result).X[2]) >= -1e-6
+    assert result.objective > free.objective
+    assert any(a['limit'] == 'min_height' for a in result.active_limits)
