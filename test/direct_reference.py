@@ -144,7 +144,9 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import lsq_linear
 
-__all__ = ['DirectSolution', 'solve_direct', 'paper_anchors', 'PAPER_ROBOT', 'PAPER_PATHS']
+__all__ = ['DirectSolution', 'solve_direct', 'FastestTime', 'direct_fastest_time', 'model_terms',
+           'inverse_dynamics_residual', 'tensions', 'paper_anchors', 'PAPER_ROBOT',
+           'PAPER_PATHS']
 
 PAPER_ROBOT = {'mass': 3.0, 'radius': 0.03, 'inertia': 0.001, 'damping': 0.01, 'gravity': 9.81}
 """Robot parameters of the paper's Table 1 (keyword arguments of :func:`solve_direct`)."""
@@ -162,6 +164,10 @@ _H_MAX = 0.025  # largest integration substep of the shooting method [s]
 _N_QUAD = 6  # Gauss points per interval of the collocation method
 _SCREEN_INTERVALS = 8  # intervals of the coarse multi-start of balanced solves
 _METHODS = ('multiple_shooting', 'collocation')
+_FINE = 4  # substeps of the dense re-integration per substep of the NLP
+_VIOLATION_TARGET = 1e-9  # largest dense limit violation accepted without tightening
+_MAX_TIGHTEN = 4  # re-solves with tightened limits
+_MIN_TIME_WEIGHT = 1e-6  # weight of the effort in the minimum-time objective
 
 # Butcher's 7-stage explicit Runge-Kutta method of order 6.
 _RK6_C = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0 / 3.0, 0.5, 0.5, 1.0)
@@ -219,6 +225,23 @@ class DirectSolution:
     message : str
         IPOPT status, iteration count and an accuracy check (terminal defect of a finer
         re-integration for multiple shooting, coarse and fine quadrature for collocation).
+    violation : dict or None
+        Multiple shooting: the largest violation of each limit (``min_tension``,
+        ``max_tension``, ``max_torque``, ``min_height``; 0 when kept or off) on the dense
+        re-integration ``dense``.
+    dense : dict or None
+        Multiple shooting: the returned torques re-integrated from ``start`` with 4x more
+        substeps, at the nodes and every fine substep end (``4 S N + 1`` points, ``S``
+        substeps per interval): ``t``, ``X``, ``X_dot``, ``X_ddot`` (``(3, m)``), ``tau``,
+        ``T`` (eq. 15, ``(n, m)``).
+    tightening : dict or None
+        Multiple shooting: how much the tension and floor limits were tightened to keep them
+        on the dense re-integration (``min_tension``, ``max_tension`` per cable,
+        ``min_height``).
+    return_status : str
+        IPOPT's return status of the last solve.
+    defect : float
+        Multiple shooting: largest terminal state error of the dense re-integration [m, m/s].
 
     """
 
@@ -231,6 +254,11 @@ class DirectSolution:
     tau: np.ndarray
     solve_time_s: float
     message: str
+    violation: dict = None
+    dense: dict = None
+    tightening: dict = None
+    return_status: str = ''
+    defect: float = np.nan
 
 
 def _sym_solve(mat, rhs):
@@ -326,7 +354,74 @@ def _model_functions(n):
     return fwd, inv
 
 
-def _interval_integrator(n, fwd, substeps):
+def _eq15_functions(n):
+    """
+    Build the model of ``MODEL_NOTES.md`` in matrix form, and the tensions of eq. (15).
+
+    Written separately from :func:`_model_functions` (which regroups the same terms), so the
+    two statements check each other in the oracle's own tests.
+
+    Parameters
+    ----------
+    n : int
+        Number of cables.
+
+    Returns
+    -------
+    terms : casadi.Function
+        ``(q, v, mc, P, prm) -> (M_t, N_t, G_t, J)`` of eq. (18): ``M_t`` 3 x 3, ``N_t`` and
+        ``G_t`` 3 x 1, ``J`` n x 3.
+    tension : casadi.Function
+        ``(q, v, a, tau, mc, P, prm) -> T``, eq. (15):
+        ``T = (tau - j' beta_ddot - c beta_dot + r Mc (g + L_ddot)) / r`` with
+        ``beta_dot = -J v / r``, ``L_ddot = J_dot v + J a``, ``beta_ddot = -L_ddot / r``.
+
+    """
+    q = ca.SX.sym('q', 3)
+    v = ca.SX.sym('v', 3)
+    a = ca.SX.sym('a', 3)
+    tau = ca.SX.sym('tau', n)
+    mc = ca.SX.sym('mc', n)
+    anchors = ca.SX.sym('P', 3 * n)
+    prm = ca.SX.sym('prm', _N_MODEL_PARAMS)
+    m, r, jp, c, g = (prm[k] for k in range(_N_MODEL_PARAMS))
+    pts = ca.reshape(anchors, 3, n).T  # n x 3
+    diff = ca.repmat(q.T, n, 1) - pts
+    lengths = ca.sqrt(ca.sum2(diff * diff))
+    jac = diff / ca.repmat(lengths, 1, 3)  # row i: (X - P_i)^T / L_i
+    l_dot = ca.mtimes(jac, v)
+    # d/dt of row i: v / L_i - (X - P_i) L_dot_i / L_i^2
+    jac_dot = (ca.repmat(v.T, n, 1) - jac * ca.repmat(l_dot, 1, 3)) / ca.repmat(lengths, 1, 3)
+    mc_mat = ca.diag(mc)
+    mass = m * ca.SX.eye(3)
+    m_t = r * (mass + ca.mtimes([jac.T, mc_mat, jac])) + (jp / r) * ca.mtimes(jac.T, jac)
+    n_t = ca.mtimes(jac.T, ca.mtimes((jp / r) * jac_dot + r * ca.mtimes(mc_mat, jac_dot)
+                                     + (c / r) * jac, v))
+    g_t = r * (ca.vertcat(0, 0, m * g) + ca.mtimes(jac.T, mc * g))
+    terms = ca.Function('terms', [q, v, mc, anchors, prm], [m_t, n_t, g_t, jac], {'cse': True})
+    l_ddot = ca.mtimes(jac_dot, v) + ca.mtimes(jac, a)
+    beta_dot = -l_dot / r
+    beta_ddot = -l_ddot / r
+    tension = (tau - jp * beta_ddot - c * beta_dot + r * mc * (g + l_ddot)) / r
+    ten = ca.Function('tension', [q, v, a, tau, mc, anchors, prm], [tension], {'cse': True})
+    return terms, ten
+
+
+def _tension_of_state(n, fwd):
+    """Return ``(q, v, tau, mc, P, prm) -> T``: eq. (15) at the acceleration of ``fwd``."""
+    _, ten = _eq15_functions(n)
+    q = ca.SX.sym('q', 3)
+    v = ca.SX.sym('v', 3)
+    tau = ca.SX.sym('tau', n)
+    mc = ca.SX.sym('mc', n)
+    anchors = ca.SX.sym('P', 3 * n)
+    prm = ca.SX.sym('prm', _N_MODEL_PARAMS)
+    acc = fwd(q, v, tau, mc, anchors, prm)
+    return ca.Function('tension_x', [q, v, tau, mc, anchors, prm],
+                       [ten(q, v, acc, tau, mc, anchors, prm)], {'cse': True})
+
+
+def _interval_integrator(n, fwd, substeps, all_states=False):
     """
     Build the flow map of one control interval with linearly interpolated torques.
 
@@ -338,6 +433,8 @@ def _interval_integrator(n, fwd, substeps):
         Forward dynamics from :func:`_model_functions`.
     substeps : int
         Number of RK6 steps per interval.
+    all_states : bool, optional
+        Return the state after every substep (``6 x substeps``) instead of the final one.
 
     Returns
     -------
@@ -359,6 +456,7 @@ def _interval_integrator(n, fwd, substeps):
     x = x0
     dt = h / substeps
     ds = 1.0 / substeps
+    states = []
     for j in range(substeps):
         ks = []
         for ci, ai in zip(_RK6_C, _RK6_A):
@@ -368,7 +466,9 @@ def _interval_integrator(n, fwd, substeps):
                     xi = xi + (dt * aij) * kk
             ks.append(rhs(xi, (j + ci) * ds))
         x = x + dt * sum(bi * kk for bi, kk in zip(_RK6_B, ks) if bi != 0.0)
-    return ca.Function('phi', [x0, u0, u1, mc, anchors, prm, h], [x], {'cse': True})
+        states.append(x)
+    out = ca.horzcat(*states) if all_states else x
+    return ca.Function('phi', [x0, u0, u1, mc, anchors, prm, h], [out], {'cse': True})
 
 
 def _hermite_basis(s, order):
@@ -446,22 +546,93 @@ def _parameter_symbols(n, n_int):
     return p, p[:3 * n], p[3 * n:3 * n + _N_MODEL_PARAMS], p[-1] / n_int
 
 
-def _build_shooting(n, n_int, substeps, tol, max_iter):
-    """Build the multiple-shooting NLP (variables: mc, node states, node torques)."""
+def _interval_checks(n, fwd, substeps):
+    """
+    Build the flow map of one interval together with its limit check points.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x0, tau0, tau1, mc, P, prm, h) -> (x1, T, z)``: the end state, the tensions
+        (eq. 15) ``n x substeps`` at the interval's start and at its interior substep ends,
+        and the heights ``1 x (substeps - 1)`` at the interior substep ends.
+
+    """
+    phi = _interval_integrator(n, fwd, substeps, all_states=True)
+    ten = _tension_of_state(n, fwd)
+    x0 = ca.SX.sym('x0', 6)
+    u0 = ca.SX.sym('u0', n)
+    u1 = ca.SX.sym('u1', n)
+    mc = ca.SX.sym('mc', n)
+    anchors = ca.SX.sym('P', 3 * n)
+    prm = ca.SX.sym('prm', _N_MODEL_PARAMS)
+    h = ca.SX.sym('h')
+    traj = phi(x0, u0, u1, mc, anchors, prm, h)
+    tensions = [ten(x0[:3], x0[3:], u0, mc, anchors, prm)]
+    for j in range(1, substeps):
+        frac = j / substeps
+        x = traj[:, j - 1]
+        tensions.append(ten(x[:3], x[3:], u0 + frac * (u1 - u0), mc, anchors, prm))
+    heights = traj[2, :substeps - 1]
+    return ca.Function('phi_checks', [x0, u0, u1, mc, anchors, prm, h],
+                       [traj[:, substeps - 1], ca.horzcat(*tensions), heights], {'cse': True})
+
+
+def _build_shooting(n, n_int, substeps, tol, max_iter, tension=False, floor=False,
+                    free_tf=False):
+    """
+    Build the multiple-shooting NLP (variables: mc, node states, node torques).
+
+    ``tension`` / ``floor`` add the tensions (eq. 15) at the nodes and at the interior substep
+    ends, and the height at the interior substep ends, as constraints (their bounds are set
+    per solve; the heights at the nodes are variable bounds).  ``free_tf`` appends ``tf`` to
+    the variables and minimises ``tf + _MIN_TIME_WEIGHT * effort`` (the minimum-time problem
+    of :func:`direct_fastest_time`).
+    """
     fwd, inv = _model_functions(n)
-    phi = _interval_integrator(n, fwd, substeps)
+    checks = (tension or floor) and substeps > 1
     mc = ca.MX.sym('mc', n)
     xs = ca.MX.sym('X', 6, n_int + 1)
     us = ca.MX.sym('U', n, n_int + 1)
     p, anchors, prm, h = _parameter_symbols(n, n_int)
-    x_end = phi.map(n_int)(xs[:, :-1], us[:, :-1], us[:, 1:], mc, anchors, prm, h)
+    variables = [mc, ca.vec(xs), ca.vec(us)]
+    if free_tf:
+        tf = ca.MX.sym('tf')
+        h = tf / n_int
+        variables.append(tf)
+    ten = _tension_of_state(n, fwd)
+    if checks:
+        phi = _interval_checks(n, fwd, substeps)
+        x_end, t_in, z_in = phi.map(n_int)(xs[:, :-1], us[:, :-1], us[:, 1:], mc, anchors,
+                                           prm, h)
+    else:
+        phi = _interval_integrator(n, fwd, substeps)
+        x_end = phi.map(n_int)(xs[:, :-1], us[:, :-1], us[:, 1:], mc, anchors, prm, h)
     ua, ub = us[:, :-1], us[:, 1:]
-    nlp = {'x': ca.vertcat(mc, ca.vec(xs), ca.vec(us)), 'p': p,
-           'f': h / 3.0 * ca.sum1(ca.sum2(ua * ua + ua * ub + ub * ub)),
-           'g': ca.vec(x_end - xs[:, 1:])}
+    effort = h / 3.0 * ca.sum1(ca.sum2(ua * ua + ua * ub + ub * ub))
+    cons = [ca.vec(x_end - xs[:, 1:])]
+    n_tension = n_floor = 0
+    if tension:
+        if checks:
+            cons.append(ca.vec(t_in))
+            n_tension = substeps * n_int
+        else:
+            cons.append(ca.vec(ten.map(n_int)(xs[:3, :-1], xs[3:, :-1], us[:, :-1], mc,
+                                               anchors, prm)))
+            n_tension = n_int
+        cons.append(ten(xs[:3, -1], xs[3:, -1], us[:, -1], mc, anchors, prm))
+        n_tension += 1
+    if floor and checks:
+        cons.append(ca.vec(z_in))
+        n_floor = (substeps - 1) * n_int
+    nlp = {'x': ca.vertcat(*variables), 'p': p,
+           'f': tf + _MIN_TIME_WEIGHT * effort if free_tf else effort,
+           'g': ca.vertcat(*cons)}
     solver = ca.nlpsol('direct_shooting', 'ipopt', nlp, _ipopt_options(tol, max_iter))
-    check = _interval_integrator(n, fwd, 4 * substeps)
-    return {'solver': solver, 'inv': inv, 'check': check}
+    check = _interval_integrator(n, fwd, _FINE * substeps, all_states=True)
+    return {'solver': solver, 'inv': inv, 'check': check, 'fwd': fwd, 'tension': ten,
+            'n_tension': n_tension, 'n_floor': n_floor, 'free_tf': free_tf,
+            'substeps': substeps}
 
 
 def _build_collocation(n, n_int, tol, max_iter):
@@ -604,35 +775,147 @@ def _boundary_bounds(w0, n, lo, hi, offset_end, start, goal):
     return lbx, ubx
 
 
-def _run_shooting(prob, case):
-    """Solve the multiple-shooting NLP and post-process its result."""
-    n, n_int, tf = case['n'], case['n_int'], case['tf']
-    anchors, prm, mc0 = case['anchors'], case['prm'], case['mc0']
-    t = np.linspace(0.0, tf, n_int + 1)
-    h = tf / n_int
-    pos, vel, acc = _initial_path(case, t)
+def _shooting_guess(prob, case, t):
+    """Return the initial NLP variables: a previous solution, the coarse spline or min-jerk."""
+    n, anchors, prm = case['n'], case['anchors'], case['prm']
+    prev = case.get('previous')
+    if prev is not None:
+        # The previous solution's path, traversed in the new time: same node positions,
+        # velocities scaled by tf_old / tf_new, inverse-dynamics torques of the scaled motion.
+        speed = prev.t[-1] / case['tf']
+        s_old = t * prev.t[-1] / case['tf']
+        pos = np.array([np.interp(s_old, prev.t, row) for row in prev.X])
+        vel = speed * np.array([np.interp(s_old, prev.t, row) for row in prev.X_dot])
+        tau_old = np.array([np.interp(s_old, prev.t, row) for row in prev.tau])
+        acc = np.array(prob['fwd'].map(t.size)(pos, vel / speed, tau_old,
+                                               prev.counterweights, anchors, prm))
+        acc = speed ** 2 * acc
+        mc0 = np.clip(prev.counterweights, case['lo'], case['hi'])
+    else:
+        pos, vel, acc = _initial_path(case, t)
+        mc0 = case['mc0']
     u0 = _inverse_dynamics(prob['inv'], pos, vel, acc, mc0, anchors, prm)
     w0 = np.concatenate([mc0, np.vstack([pos, vel]).T.ravel(), u0.T.ravel()])
+    if prob['free_tf']:
+        w0 = np.append(w0, case['tf'])
+    return w0
+
+
+def _shooting_bounds(prob, case, w0, delta):
+    """Return ``lbx, ubx, lbg, ubg`` with the limits tightened by ``delta``."""
+    n, n_int = case['n'], case['n_int']
+    lim = case['limits']
     lbx, ubx = _boundary_bounds(w0, n, case['lo'], case['hi'], n + 6 * n_int, case['start'],
                                 case['goal'])
+    i_u = n + 6 * (n_int + 1)
+    lbx[i_u:i_u + n * (n_int + 1)] = np.tile(-lim['max_torque'], n_int + 1)
+    ubx[i_u:i_u + n * (n_int + 1)] = np.tile(lim['max_torque'], n_int + 1)
+    z_floor = lim['min_height'] + delta['min_height']
+    for k in range(1, n_int):
+        lbx[n + 6 * k + 2] = z_floor
+    if prob['free_tf']:
+        lbx[-1], ubx[-1] = case['tf_range']
+    lbg, ubg = [np.zeros(6 * n_int)], [np.zeros(6 * n_int)]
+    if prob['n_tension']:
+        lbg.append(np.tile(lim['min_tension'] + delta['min_tension'], prob['n_tension']))
+        ubg.append(np.tile(lim['max_tension'] - delta['max_tension'], prob['n_tension']))
+    if prob['n_floor']:
+        lbg.append(np.full(prob['n_floor'], z_floor))
+        ubg.append(np.full(prob['n_floor'], np.inf))
+    return lbx, ubx, np.concatenate(lbg), np.concatenate(ubg)
+
+
+def _dense_shooting(prob, case, mc, x_start, us, h):
+    """
+    Re-integrate the piecewise-linear torques with ``_FINE`` x more substeps.
+
+    Returns
+    -------
+    dict
+        ``t, X, X_dot, X_ddot, tau, T`` at the nodes and at every fine substep end
+        (``_FINE * substeps * N + 1`` points), and the per-cable violations of each limit.
+
+    """
+    n, n_int = case['n'], case['n_int']
+    anchors, prm = case['anchors'], case['prm']
+    fine = _FINE * prob['substeps']
+    x = np.asarray(x_start, dtype=float)
+    states, taus = [x[:, None]], [us[:, :1]]
+    frac = np.arange(1, fine + 1) / fine
+    for k in range(n_int):
+        traj = np.array(prob['check'](x, us[:, k], us[:, k + 1], mc, anchors, prm, h))
+        states.append(traj)
+        taus.append(us[:, k:k + 1] * (1.0 - frac) + us[:, k + 1:k + 2] * frac)
+        x = traj[:, -1]
+    xs = np.hstack(states)
+    tau = np.hstack(taus)
+    m = xs.shape[1]
+    t = np.concatenate([[0.0], (np.arange(n_int)[:, None] + frac[None, :]).ravel() * h])
+    acc = np.array(prob['fwd'].map(m)(xs[:3], xs[3:], tau, mc, anchors, prm))
+    ten = np.array(prob['tension'].map(m)(xs[:3], xs[3:], tau, mc, anchors, prm))
+    lim = case['limits']
+    viol = {'min_tension': np.max(lim['min_tension'][:, None] - ten, axis=1),
+            'max_tension': np.max(ten - lim['max_tension'][:, None], axis=1),
+            'max_torque': np.max(np.abs(tau) - lim['max_torque'][:, None], axis=1),
+            'min_height': np.array([np.max(lim['min_height'] - xs[2])])}
+    viol = {key: np.maximum(val, 0.0) for key, val in viol.items()}
+    return {'t': t, 'X': xs[:3], 'X_dot': xs[3:], 'X_ddot': acc, 'tau': tau, 'T': ten,
+            'violation': viol}
+
+
+def _run_shooting(prob, case):
+    """
+    Solve the multiple-shooting NLP and post-process its result.
+
+    With tension or floor limits the solve is repeated (up to ``_MAX_TIGHTEN`` times) with
+    those limits tightened by 1.5 x the violation found on the dense re-integration, until
+    it is below ``_VIOLATION_TARGET``.
+    """
+    n, n_int = case['n'], case['n_int']
+    t = np.linspace(0.0, case['tf'], n_int + 1)
+    w0 = _shooting_guess(prob, case, t)
+    delta = {'min_tension': np.zeros(n), 'max_tension': np.zeros(n), 'min_height': 0.0}
     solver = prob['solver']
-    res = solver(x0=w0, p=case['p'], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-    stats = solver.stats()
-    w = np.array(res['x']).ravel()
-    mc = np.clip(w[:n], case['lo'], case['hi'])
-    xs = w[n:n + 6 * (n_int + 1)].reshape(n_int + 1, 6).T
-    us = w[n + 6 * (n_int + 1):].reshape(n_int + 1, n).T
+    iterations, passes = 0, 0
+    while True:
+        passes += 1
+        lbx, ubx, lbg, ubg = _shooting_bounds(prob, case, w0, delta)
+        res = solver(x0=np.clip(w0, lbx, ubx), p=case['p'], lbx=lbx, ubx=ubx, lbg=lbg,
+                     ubg=ubg)
+        stats = solver.stats()
+        iterations += stats['iter_count']
+        w = np.array(res['x']).ravel()
+        tf = float(w[-1]) if prob['free_tf'] else case['tf']
+        h = tf / n_int
+        mc = np.clip(w[:n], case['lo'], case['hi'])
+        xs = w[n:n + 6 * (n_int + 1)].reshape(n_int + 1, 6).T
+        us = w[n + 6 * (n_int + 1):n + (6 + n) * (n_int + 1)].reshape(n_int + 1, n).T
+        dense = _dense_shooting(prob, case, mc, xs[:, 0], us, h)
+        viol = dense['violation']
+        worst = max(viol['min_tension'].max(), viol['max_tension'].max(),
+                    viol['min_height'].max())
+        if not stats['success'] or worst <= _VIOLATION_TARGET or passes > _MAX_TIGHTEN:
+            break
+        for key in delta:
+            delta[key] = delta[key] + np.where(viol[key] > _VIOLATION_TARGET,
+                                               1.5 * viol[key], 0.0).reshape(
+                                                   np.shape(delta[key]))
+        w0 = w
     ua, ub = us[:, :-1], us[:, 1:]
     objective = float(h / 3.0 * np.sum(ua * ua + ua * ub + ub * ub))
-    x = xs[:, 0].copy()
-    for k in range(n_int):
-        x = np.array(prob['check'](x, us[:, k], us[:, k + 1], mc, anchors, prm, h)).ravel()
-    defect = np.abs(x - np.concatenate([case['goal'], np.zeros(3)])).max()
-    msg = ('multiple_shooting: %s after %d iterations (%d RK6 substeps per interval); '
-           'terminal state defect of a 4x finer re-integration: %.2e'
-           % (stats['return_status'], stats['iter_count'], case['substeps'], defect))
+    defect = np.abs(np.concatenate([dense['X'][:, -1], dense['X_dot'][:, -1]])
+                    - np.concatenate([case['goal'], np.zeros(3)])).max()
+    violation = {key: float(val.max()) for key, val in viol.items()}
+    msg = ('multiple_shooting: %s after %d iterations in %d solve(s) (%d RK6 substeps per '
+           'interval); terminal state defect of a %dx finer re-integration: %.2e; largest '
+           'limit violation on it: %.2e'
+           % (stats['return_status'], iterations, passes, prob['substeps'], _FINE, defect,
+              max(violation.values())))
     return {'success': bool(stats['success']), 'objective': objective, 'counterweights': mc,
-            't': t, 'X': xs[:3], 'X_dot': xs[3:], 'tau': us, 'message': msg}
+            't': np.linspace(0.0, tf, n_int + 1), 'X': xs[:3], 'X_dot': xs[3:], 'tau': us,
+            'message': msg, 'dense': dense, 'violation': violation,
+            'tightening': {key: np.array(val, dtype=float) for key, val in delta.items()},
+            'return_status': stats['return_status'], 'defect': defect}
 
 
 def _run_collocation(prob, case):
@@ -676,9 +959,31 @@ def _as_vector(value, n, name):
     return np.broadcast_to(arr.reshape(-1), (n,)).copy()
 
 
+def _limit_vectors(n, min_tension, max_tension, max_torque, min_height):
+    """Validate the limits and return them as a dict of ``(n,)`` arrays and a float."""
+    lim = {'min_tension': _as_vector(min_tension, n, 'min_tension'),
+           'max_tension': _as_vector(max_tension, n, 'max_tension'),
+           'max_torque': _as_vector(max_torque, n, 'max_torque'),
+           'min_height': float(min_height)}
+    if np.any(np.isnan(np.concatenate([lim['min_tension'], lim['max_tension'],
+                                       lim['max_torque']]))) or np.isnan(lim['min_height']):
+        raise ValueError('limits must not be NaN')
+    if np.any(lim['min_tension'] >= lim['max_tension']) or np.any(lim['max_torque'] <= 0.0):
+        raise ValueError('need min_tension < max_tension and max_torque > 0')
+    return lim
+
+
 def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, mc_upper,
-           n_intervals, tol, method, initial_counterweights, max_iter, substeps=None):
-    """Implement :func:`solve_direct`; ``substeps`` overrides the RK6 substep rule."""
+           n_intervals, tol, method, initial_counterweights, max_iter, substeps=None,
+           limits=None, previous=None, tf_range=None):
+    """
+    Implement :func:`solve_direct`.
+
+    ``substeps`` overrides the RK6 substep rule, ``limits`` is the dict of
+    :func:`_limit_vectors` (None: no limits), ``previous`` a :class:`DirectSolution` whose
+    path (time-scaled) is the initial guess, and ``tf_range`` = ``(lo, hi)`` makes ``tf`` free
+    (the minimum-time problem; ``final_time`` is then its initial guess).
+    """
     tic = time.perf_counter()
     anchors = np.asarray(anchors, dtype=float)
     if anchors.ndim != 2 or anchors.shape[1] != 3 or anchors.shape[0] < 3:
@@ -690,10 +995,19 @@ def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, m
     n_int = int(n_intervals)
     if not tf > 0.0 or n_int < 1:
         raise ValueError('final_time must be > 0 and n_intervals >= 1')
+    if limits is None:
+        limits = _limit_vectors(n, -np.inf, np.inf, np.inf, -np.inf)
+    tension_on = bool(np.any(np.isfinite(limits['min_tension']))
+                      or np.any(np.isfinite(limits['max_tension'])))
+    floor_on = bool(np.isfinite(limits['min_height']))
+    any_limit = tension_on or floor_on or bool(np.any(np.isfinite(limits['max_torque'])))
+    if method != 'multiple_shooting' and (any_limit or tf_range is not None):
+        raise ValueError('limits and the minimum-time problem need multiple_shooting')
     case = {'n': n, 'n_int': n_int, 'tf': tf, 'anchors': anchors.ravel(),
             'prm': np.asarray(params, dtype=float),
             'start': np.asarray(start, dtype=float).reshape(3),
-            'goal': np.asarray(goal, dtype=float).reshape(3)}
+            'goal': np.asarray(goal, dtype=float).reshape(3),
+            'limits': limits, 'previous': previous, 'tf_range': tf_range}
     case['p'] = np.concatenate([case['anchors'], case['prm'], [tf]])
     if counterweights is None:
         lo = _as_vector(mc_lower, n, 'mc_lower')
@@ -704,12 +1018,15 @@ def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, m
         lo = hi = _as_vector(counterweights, n, 'counterweights')
     case['lo'], case['hi'] = lo, hi
     if method == 'multiple_shooting':
+        tf_max = tf if tf_range is None else max(tf, tf_range[1])
         if substeps is None:
-            substeps = max(1, int(np.ceil(tf / n_int / _H_MAX - 1e-9)))
+            substeps = max(1, int(np.ceil(tf_max / n_int / _H_MAX - 1e-9)))
         case['substeps'] = int(substeps)
-        key = (method, n, n_int, case['substeps'], float(tol), int(max_iter))
+        key = (method, n, n_int, case['substeps'], float(tol), int(max_iter), tension_on,
+               floor_on, tf_range is not None)
         if key not in _CACHE:
-            _CACHE[key] = _build_shooting(n, n_int, case['substeps'], tol, max_iter)
+            _CACHE[key] = _build_shooting(n, n_int, case['substeps'], tol, max_iter,
+                                          tension_on, floor_on, tf_range is not None)
         run = _run_shooting
     else:
         key = (method, n, n_int, float(tol), int(max_iter))
@@ -722,6 +1039,8 @@ def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, m
     elif initial_counterweights is not None:
         case['mc0'] = np.clip(_as_vector(initial_counterweights, n, 'initial_counterweights'),
                               lo, hi)
+    elif previous is not None:
+        case['mc0'] = np.clip(previous.counterweights, lo, hi)
     else:
         case['mc0'], case['guess'] = _screen_counterweights(prob['inv'], case)
     out = run(prob, case)
@@ -729,15 +1048,23 @@ def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, m
                           counterweights=out['counterweights'], t=out['t'],
                           X=np.array(out['X']), X_dot=np.array(out['X_dot']),
                           tau=np.array(out['tau']), solve_time_s=time.perf_counter() - tic,
-                          message=out['message'])
+                          message=out['message'], violation=out.get('violation'),
+                          dense=out.get('dense'), tightening=out.get('tightening'),
+                          return_status=out.get('return_status', ''),
+                          defect=out.get('defect', np.nan))
 
 
 def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, final_time, *,
                  counterweights=None, mc_lower=0.0, mc_upper=np.inf, n_intervals=60,
                  tol=1e-10, method='multiple_shooting', initial_counterweights=None,
-                 max_iter=3000):
+                 max_iter=3000, min_tension=-np.inf, max_tension=np.inf, max_torque=np.inf,
+                 min_height=-np.inf, initial_guess=None):
     """
     Solve the minimum-effort point-to-point problem by a direct method.
+
+    With physical limits (all off by default) the problem is the constrained one:
+    ``min_tension <= T_i(t) <= max_tension`` (eq. 15), ``|tau_i(t)| <= max_torque`` and
+    ``z(t) >= min_height`` on the whole of ``[0, tf]``, see the module docstring.
 
     Parameters
     ----------
@@ -766,17 +1093,227 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
         bounded least-squares counterweights of the minimum-jerk move.
     max_iter : int, optional
         IPOPT iteration limit.
+    min_tension, max_tension : float or array_like, optional
+        Cable tension limits [N], one value or one per cable (``-inf`` / ``inf``: off).
+    max_torque : float or array_like, optional
+        Motor saturation [N m], ``|tau_i| <= max_torque_i`` (``inf``: off).
+    min_height : float, optional
+        The floor [m]: ``z(t) >= min_height`` (``-inf``: off).
+    initial_guess : DirectSolution or None, optional
+        A previous multiple-shooting solution whose path, traversed in ``final_time``, and
+        counterweights are the initial guess (skips the multi-start).
 
     Returns
     -------
     DirectSolution
         The discrete solution; ``objective`` is an upper bound of the continuous optimum up to
-        the integration error reported in ``message``.
+        the integration error reported in ``message`` (with limits: as long as ``violation``
+        is 0, see the module docstring).
 
     """
     params = (mass, radius, inertia, damping, gravity)
+    n = np.asarray(anchors).shape[0]
+    limits = _limit_vectors(n, min_tension, max_tension, max_torque, min_height)
     return _solve(anchors, params, start, goal, final_time, counterweights, mc_lower,
-                  mc_upper, n_intervals, tol, method, initial_counterweights, max_iter)
+                  mc_upper, n_intervals, tol, method, initial_counterweights, max_iter,
+                  limits=limits, previous=initial_guess)
+
+
+@dataclass
+class FastestTime:
+    """
+    Result of :func:`direct_fastest_time`.
+
+    Attributes
+    ----------
+    time : float
+        The smallest motion time found feasible [s] (upper end of the final bracket).
+    lower : float
+        The largest motion time found infeasible [s] (0 if none was tried);
+        ``time - lower <= tol`` when ``success``.
+    success : bool
+        A bracket of width ``<= tol`` was found.
+    min_time_nlp : float
+        ``tf`` of the minimum-time NLP (NaN if it did not converge).
+    solution : DirectSolution
+        The minimum-effort solution at ``time``.
+    trials : list of (float, bool)
+        Every motion time tried and whether it was feasible, in order.
+
+    """
+
+    time: float
+    lower: float
+    success: bool
+    min_time_nlp: float
+    solution: DirectSolution
+    trials: list
+
+
+def _feasible(sol):
+    """Return whether a limited solve converged with a dense violation below 1e-7."""
+    return bool(sol.success and max(sol.violation.values()) < 1e-7 and sol.defect < 1e-5)
+
+
+def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start, goal, *,
+                        counterweights=None, mc_lower=0.0, mc_upper=np.inf,
+                        min_tension=-np.inf, max_tension=np.inf, max_torque=np.inf,
+                        min_height=-np.inf, tol=1e-3, n_intervals=60, tf_guess=1.0,
+                        tf_max=30.0, max_iter=500, ipopt_tol=1e-8):
+    """
+    Return the smallest motion time for which the direct problem with the limits is feasible.
+
+    Feasible means: :func:`solve_direct` with the limits converges and its dense
+    re-integration violates no limit by more than 1e-7.  First a feasible time is found
+    (``tf_guess``, doubled until feasible, at most ``tf_max``); then the minimum-time NLP
+    (``tf`` free, objective ``tf + 1e-6 effort``) started from that solution gives a
+    candidate ``tf_mt``; ``tf_mt -+ tol / 2`` are tried, and a bisection between the largest
+    infeasible and the smallest feasible time found so far closes the bracket to ``tol``.
+    Every solve starts from the nearest feasible solution, traversed in the new time.
+
+    Parameters
+    ----------
+    anchors, mass, radius, inertia, damping, gravity, start, goal
+        As for :func:`solve_direct`.
+    counterweights, mc_lower, mc_upper
+        As for :func:`solve_direct` (None: balanced mode, the masses are free).
+    min_tension, max_tension, max_torque, min_height
+        The limits, as for :func:`solve_direct`.
+    tol : float, optional
+        Width of the final bracket [s].
+    n_intervals : int, optional
+        Intervals of every solve.
+    tf_guess, tf_max : float, optional
+        First motion time tried, and the largest one tried when searching a feasible one.
+    max_iter, ipopt_tol : optional
+        IPOPT iteration limit and tolerance of every solve.
+
+    Returns
+    -------
+    FastestTime
+        See there.
+
+    """
+    params = (mass, radius, inertia, damping, gravity)
+    n = np.asarray(anchors).shape[0]
+    limits = _limit_vectors(n, min_tension, max_tension, max_torque, min_height)
+    trials = []
+
+    def attempt(tf, previous):
+        sol = _solve(anchors, params, start, goal, tf, counterweights, mc_lower, mc_upper,
+                     n_intervals, ipopt_tol, 'multiple_shooting', None, max_iter,
+                     limits=limits, previous=previous)
+        ok = _feasible(sol)
+        trials.append((float(tf), ok))
+        return sol, ok
+
+    tf = float(tf_guess)
+    best, lower = None, 0.0
+    while best is None:
+        sol, ok = attempt(tf, None)
+        if ok:
+            best, upper = sol, tf
+        elif 2.0 * tf > tf_max:
+            raise ValueError('no feasible motion time up to tf_max = %g s' % tf_max)
+        else:
+            lower, tf = tf, 2.0 * tf
+    mt = _solve(anchors, params, start, goal, upper, counterweights, mc_lower, mc_upper,
+                n_intervals, ipopt_tol, 'multiple_shooting', None, max_iter, limits=limits,
+                previous=best, tf_range=(max(lower, 1e-3), upper))
+    tf_mt = float(mt.t[-1]) if _feasible(mt) else np.nan
+    if np.isfinite(tf_mt):
+        for tf in (tf_mt + 0.5 * tol, tf_mt - 0.5 * tol):
+            if lower < tf < upper:
+                sol, ok = attempt(tf, best)
+                if ok:
+                    best, upper = sol, tf
+                else:
+                    lower = tf
+    while upper - lower > tol:
+        tf = 0.5 * (lower + upper)
+        sol, ok = attempt(tf, best)
+        if ok:
+            best, upper = sol, tf
+        else:
+            lower = tf
+    return FastestTime(time=upper, lower=lower, success=upper - lower <= tol,
+                       min_time_nlp=tf_mt, solution=best, trials=trials)
+
+
+def model_terms(anchors, mass, radius, inertia, damping, gravity, counterweights, X, X_dot):
+    """
+    Evaluate the matrices of eq. (18) at ``m`` states, as stated in ``MODEL_NOTES.md``.
+
+    Parameters
+    ----------
+    anchors : array_like
+        ``(n, 3)`` anchor points.
+    mass, radius, inertia, damping, gravity : float
+        As for :func:`solve_direct`.
+    counterweights : array_like
+        ``(n,)`` masses.
+    X, X_dot : array_like
+        ``(3, m)`` positions and velocities.
+
+    Returns
+    -------
+    M_t : numpy.ndarray
+        ``(m, 3, 3)``.
+    N_t, G_t : numpy.ndarray
+        ``(3, m)``.
+    J : numpy.ndarray
+        ``(m, n, 3)``.
+
+    """
+    anchors = np.asarray(anchors, dtype=float)
+    n = anchors.shape[0]
+    X = np.asarray(X, dtype=float).reshape(3, -1)
+    X_dot = np.asarray(X_dot, dtype=float).reshape(3, -1)
+    terms, _ = _eq15_functions(n)
+    prm = np.array([mass, radius, inertia, damping, gravity], dtype=float)
+    mc = _as_vector(counterweights, n, 'counterweights')
+    out = [terms(X[:, k], X_dot[:, k], mc, anchors.ravel(), prm) for k in range(X.shape[1])]
+    m_t = np.array([np.array(o[0]) for o in out])
+    n_t = np.array([np.array(o[1]).ravel() for o in out]).T
+    g_t = np.array([np.array(o[2]).ravel() for o in out]).T
+    jac = np.array([np.array(o[3]) for o in out])
+    return m_t, n_t, g_t, jac
+
+
+def inverse_dynamics_residual(anchors, mass, radius, inertia, damping, gravity,
+                              counterweights, X, X_dot, X_ddot, tau):
+    """
+    Return ``M_t X_ddot + N_t + G_t + J^T tau`` (eq. 18) at ``m`` samples, ``(3, m)`` [N m].
+
+    Zero when the torques ``tau`` ``(n, m)`` produce the motion; see :func:`model_terms`.
+    """
+    m_t, n_t, g_t, jac = model_terms(anchors, mass, radius, inertia, damping, gravity,
+                                     counterweights, X, X_dot)
+    acc = np.asarray(X_ddot, dtype=float).reshape(3, -1)
+    tau = np.asarray(tau, dtype=float)
+    return (np.einsum('kij,jk->ik', m_t, acc) + n_t + g_t
+            + np.einsum('kni,nk->ik', jac, tau.reshape(jac.shape[1], -1)))
+
+
+def tensions(anchors, mass, radius, inertia, damping, gravity, counterweights, X, X_dot,
+             X_ddot, tau):
+    """
+    Return the cable tensions of eq. (15) at ``m`` samples, ``(n, m)`` [N].
+
+    ``T = (tau - j' beta_ddot - c beta_dot + r Mc (g + L_ddot)) / r`` with the given motion
+    ``X, X_dot, X_ddot`` ``(3, m)`` and torques ``tau`` ``(n, m)``.
+    """
+    anchors = np.asarray(anchors, dtype=float)
+    n = anchors.shape[0]
+    _, ten = _eq15_functions(n)
+    prm = np.array([mass, radius, inertia, damping, gravity], dtype=float)
+    mc = _as_vector(counterweights, n, 'counterweights')
+    X = np.asarray(X, dtype=float).reshape(3, -1)
+    m = X.shape[1]
+    return np.array(ten.map(m)(X, np.asarray(X_dot, dtype=float).reshape(3, m),
+                               np.asarray(X_ddot, dtype=float).reshape(3, m),
+                               np.asarray(tau, dtype=float).reshape(n, m), mc,
+                               anchors.ravel(), prm))
 
 
 def paper_anchors(a=2.0, h=1.5):
