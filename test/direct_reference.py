@@ -618,7 +618,7 @@ def _build_shooting(n, n_int, substeps, tol, max_iter, tension=False, floor=Fals
             n_tension = substeps * n_int
         else:
             cons.append(ca.vec(ten.map(n_int)(xs[:3, :-1], xs[3:, :-1], us[:, :-1], mc,
-                                               anchors, prm)))
+                                              anchors, prm)))
             n_tension = n_int
         cons.append(ten(xs[:3, -1], xs[3:, -1], us[:, -1], mc, anchors, prm))
         n_tension += 1
@@ -777,7 +777,7 @@ def _boundary_bounds(w0, n, lo, hi, offset_end, start, goal):
 
 def _shooting_guess(prob, case, t):
     """Return the initial NLP variables: a previous solution, the coarse spline or min-jerk."""
-    n, anchors, prm = case['n'], case['anchors'], case['prm']
+    anchors, prm = case['anchors'], case['prm']
     prev = case.get('previous')
     if prev is not None:
         # The previous solution's path, traversed in the new time: same node positions,
@@ -836,7 +836,7 @@ def _dense_shooting(prob, case, mc, x_start, us, h):
         (``_FINE * substeps * N + 1`` points), and the per-cable violations of each limit.
 
     """
-    n, n_int = case['n'], case['n_int']
+    n_int = case['n_int']
     anchors, prm = case['anchors'], case['prm']
     fine = _FINE * prob['substeps']
     x = np.asarray(x_start, dtype=float)

@@ -1,0 +1,250 @@
+"""
+Constrained plans against the independent direct method with the same limits (issue 8).
+
+`direct_reference.solve_direct` states the model on its own, discretises the torques and
+optimises with IPOPT, the limits being inequality constraints that hold on a dense
+re-integration of its torques; its objective is that of a feasible motion, so it bounds the
+continuous constrained optimum from above (to ~3e-6 relative at N = 60, module docstring).
+Every constrained plan of the core must reach it to 1e-4 relative, never be higher by more
+than that, keep the limits on 2000 samples of its continuous solution, and its sampled
+torques must produce its sampled motion (eq. 18, evaluated with the oracle's own model).
+
+Tasks: the paper's Path 1 with `min_tension` 0 and 5 N and with `max_torque` at 90 % of
+the unconstrained peak, a slow move that dives below the floor without `min_height`,
+seeded random tasks on the paper robot and on a four-cable robot, both modes; each checks
+that its limit is active (the unconstrained oracle violates it). `fastest_time` is checked
+against the direct method's bisection on two tasks.
+
+Every test is skipped until the core exposes `cable_balance_planner.fastest_time`.
+"""
+
+import math
+
+import cable_balance_planner as planner_module
+import direct_reference as ref
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.skipif(not hasattr(planner_module, 'fastest_time'),
+                                reason='the constrained core (fastest_time) has not landed')
+
+RTOL = 1e-4
+N_SAMPLES = 2000
+TENSION_TOL = 1e-6  # N
+TORQUE_TOL = 1e-6  # N m
+HEIGHT_TOL = 1e-6  # m
+DYNAMICS_TOL = 1e-6  # N m, residual of M_t X_ddot + N_t + G_t + J^T tau
+FASTEST_TOL = 5e-3  # s
+
+PAPER = ref.paper_anchors()
+FOUR = np.array([[1.0, 1.0, 1.6], [-1.0, 1.0, 1.6], [-1.0, -1.0, 1.6], [1.0, -1.0, 1.6]])
+OFF = {'min_tension': -math.inf, 'max_tension': math.inf, 'max_torque': math.inf,
+       'min_height': -math.inf}
+PATH1 = ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0)
+# A slow move whose unconstrained optimum dives to z = -0.44 m (seeded search,
+# numpy.random.default_rng(5), task 4; see test_direct_reference_limits.py).
+FLOOR_TASK = ((-0.1988, 0.2374, 0.4542), (-0.0657, 0.1062, 0.4853), 5.1125)
+
+
+def random_tasks(anchors, seed, count, tf_range):
+    """Return `count` seeded (start, goal, tf) inside 80 % of the anchors' hull."""
+    rng = np.random.default_rng(seed)
+    xy = np.asarray(anchors)[:, :2]
+    tasks = []
+    for _ in range(count):
+        ends = [tuple(np.append(0.8 * rng.dirichlet([2.0] * len(xy)) @ xy,
+                                rng.uniform(0.3, 1.2))) for _ in range(2)]
+        tasks.append((ends[0], ends[1], float(rng.uniform(*tf_range))))
+    return tasks
+
+
+def case_table():
+    """
+    Return the cases: name -> (anchors, (start, goal, tf), mode, limits).
+
+    ``limits`` maps a limit name to its value; ``max_torque`` given as ``('peak', f)``
+    means ``f`` times the unconstrained oracle's peak torque of the same task and mode.
+    The random tasks alternate between a tension floor of 5 N with a torque limit at 95 % of
+    the peak, and the default tension floor of 0 N with a torque limit at 90 % of the peak:
+    the torque limit makes every task a constrained one, the tension floors bind on some.
+    """
+    cases = {
+        'path1-fixed-tmin0': (PAPER, PATH1, 'fixed', {'min_tension': 0.0}),
+        'path1-fixed-tmin5': (PAPER, PATH1, 'fixed', {'min_tension': 5.0}),
+        'path1-fixed-torque90': (PAPER, PATH1, 'fixed', {'max_torque': ('peak', 0.9)}),
+        'path1-balanced-tmin5': (PAPER, PATH1, 'balanced', {'min_tension': 5.0}),
+        'floor-fixed': (PAPER, FLOOR_TASK, 'fixed', {'min_height': 0.0}),
+    }
+    menus = ({'min_tension': 5.0, 'max_torque': ('peak', 0.95)},
+             {'min_tension': 0.0, 'max_torque': ('peak', 0.9)})
+    for robot, anchors, tasks in (
+            ('paper', PAPER, random_tasks(PAPER, 11, 10, (0.55, 1.5))),
+            ('four', FOUR, random_tasks(FOUR, 12, 5, (0.55, 1.5)))):
+        for k, task in enumerate(tasks):
+            for mode in ('fixed', 'balanced'):
+                cases[f'{robot}{k}-{mode}'] = (anchors, task, mode, menus[k % 2])
+    return cases
+
+
+CASES = case_table()
+
+
+def robot_kwargs():
+    """Return the model numbers of the paper's Table 1 as `solve_direct` reads them."""
+    return {**ref.PAPER_ROBOT}
+
+
+def core_robot(anchors, limits):
+    """Return the core's RobotParameters with exactly the given limits (others off)."""
+    values = dict(OFF, **limits)
+    return planner_module.RobotParameters(anchors=tuple(map(tuple, anchors)), **values)
+
+
+def oracle(anchors, task, mode, limits, **kwargs):
+    """Solve the task with the direct method (fixed mode: mc = 0)."""
+    start, goal, tf = task
+    mc = np.zeros(len(anchors)) if mode == 'fixed' else None
+    return ref.solve_direct(anchors, **robot_kwargs(), start=start, goal=goal, final_time=tf,
+                            counterweights=mc, mc_lower=0.0, mc_upper=np.inf,
+                            **{**OFF, **limits}, **kwargs)
+
+
+def violates(sol, limits):
+    """Return the limits the (unconstrained) direct solution violates on its dense samples."""
+    dense, broken = sol.dense, []
+    if dense['T'].min() < limits.get('min_tension', -math.inf) - 1e-3:
+        broken.append('min_tension')
+    if dense['T'].max() > limits.get('max_tension', math.inf) + 1e-3:
+        broken.append('max_tension')
+    if np.abs(dense['tau']).max() > np.min(limits.get('max_torque', math.inf)) + 1e-6:
+        broken.append('max_torque')
+    if dense['X'][2].min() < limits.get('min_height', -math.inf) - 1e-4:
+        broken.append('min_height')
+    return broken
+
+
+class Cache:
+    """Oracle and core results, computed once per module."""
+
+    def __init__(self):
+        self.results = {}
+
+    def get(self, name):
+        if name not in self.results:
+            self.results[name] = self._compute(name)
+        return self.results[name]
+
+    def _compute(self, name):
+        anchors, task, mode, spec = CASES[name]
+        free = oracle(anchors, task, mode, {})
+        assert free.success, free.message
+        limits = {}
+        for key, value in spec.items():
+            if isinstance(value, tuple):  # a fraction of the unconstrained peak torque
+                value = value[1] * float(np.abs(free.dense['tau']).max())
+            limits[key] = value
+        constrained = oracle(anchors, task, mode, limits)
+        assert constrained.success, constrained.message
+        robot = core_robot(anchors, limits)
+        start, goal, tf = task
+        result = planner_module.plan(start, goal, tf, mode=mode, robot=robot)
+        return {'free': free, 'oracle': constrained, 'limits': limits, 'robot': robot,
+                'result': result}
+
+
+@pytest.fixture(scope='module')
+def cache():
+    return Cache()
+
+
+@pytest.mark.parametrize('name', CASES)
+def test_constrained_plan_equals_the_direct_method(cache, name):
+    anchors, task, mode, _ = CASES[name]
+    entry = cache.get(name)
+    free, direct, limits, result = (entry[k] for k in ('free', 'oracle', 'limits', 'result'))
+    # the task is a constrained one: without the limits the optimum breaks one of them
+    assert violates(free, limits), (name, limits)
+    assert result.success, f'{result.status}: {result.message}'
+    assert result.status == 'success'
+    assert result.limits_feasible
+    J_dir = direct.objective
+    if mode == 'balanced' and result.objective < J_dir * (1.0 - RTOL):
+        # another basin in the masses: let the oracle start from the core's masses
+        again = oracle(anchors, task, mode, limits,
+                       initial_counterweights=result.counterweights)
+        if again.success and max(again.violation.values()) == 0.0:
+            J_dir = min(J_dir, again.objective)
+    assert abs(result.objective / J_dir - 1.0) < RTOL, (result.objective, J_dir)
+    assert result.objective <= J_dir * (1.0 + RTOL), (result.objective, J_dir)
+    assert result.objective > free.objective * (1.0 - 1e-6)  # a limit never helps
+    if mode == 'balanced':
+        assert np.all(np.asarray(result.counterweights) >= 0.0)
+
+
+@pytest.mark.parametrize('name', CASES)
+def test_limits_hold_on_dense_samples(cache, name):
+    anchors, task, mode, _ = CASES[name]
+    entry = cache.get(name)
+    limits, result = entry['limits'], entry['result']
+    assert result.success, f'{result.status}: {result.message}'
+    tr = result.evaluate(np.linspace(0.0, task[2], N_SAMPLES))
+    T, tau, z = np.asarray(tr.T), np.asarray(tr.tau), np.asarray(tr.X)[2]
+    values = dict(OFF, **limits)
+    assert T.min() >= values['min_tension'] - TENSION_TOL
+    assert T.max() <= values['max_tension'] + TENSION_TOL
+    tau_max = np.broadcast_to(np.asarray(values['max_torque'], dtype=float), (len(anchors),))
+    assert np.all(np.abs(tau) <= tau_max[:, None] + TORQUE_TOL)
+    assert z.min() >= values['min_height'] - HEIGHT_TOL
+
+
+@pytest.mark.parametrize('name', CASES)
+def test_sampled_torques_are_the_inverse_dynamics(cache, name):
+    """-J^T tau = M_t X_ddot + N_t + G_t (eq. 18, the oracle's model) and T is eq. (15)."""
+    anchors, task, mode, _ = CASES[name]
+    result = cache.get(name)['result']
+    assert result.success, f'{result.status}: {result.message}'
+    tr = result.evaluate(np.linspace(0.0, task[2], 200))
+    mc = np.asarray(result.counterweights, dtype=float)
+    args = dict(counterweights=mc, X=np.asarray(tr.X), X_dot=np.asarray(tr.X_dot),
+                X_ddot=np.asarray(tr.X_ddot))
+    residual = ref.inverse_dynamics_residual(anchors, **robot_kwargs(), **args,
+                                             tau=np.asarray(tr.tau))
+    assert np.abs(residual).max() < DYNAMICS_TOL
+    T = ref.tensions(anchors, **robot_kwargs(), **args, tau=np.asarray(tr.tau))
+    np.testing.assert_allclose(np.asarray(tr.T), T, atol=TENSION_TOL)
+
+
+def test_the_random_cases_are_many_enough():
+    paper = {name for name in CASES if name.startswith('paper')}
+    four = {name for name in CASES if name.startswith('four')}
+    assert len(paper) >= 20 and len(four) >= 10  # 10 and 5 tasks, both modes
+
+
+# (anchors, start, goal, mode, limits, tf_guess): fastest feasible motion times.
+FASTEST = {
+    'path1-fixed-tmin0': (PAPER, PATH1[0], PATH1[1], 'fixed', {'min_tension': 0.0}, 0.6),
+    'path2-fixed-torque': (PAPER, (-0.4, -0.2, 0.55), (0.35, 0.05, 1.2), 'fixed',
+                           {'min_tension': 0.0, 'max_torque': 1.5}, 0.6),
+}
+
+
+@pytest.mark.parametrize('name', FASTEST)
+def test_fastest_time_equals_the_direct_bisection(name):
+    anchors, start, goal, mode, limits, tf_guess = FASTEST[name]
+    mc = np.zeros(len(anchors)) if mode == 'fixed' else None
+    direct = ref.direct_fastest_time(anchors, **robot_kwargs(), start=start, goal=goal,
+                                     counterweights=mc, **{**OFF, **limits},
+                                     tf_guess=tf_guess, tol=1e-3)
+    assert direct.success, direct.trials
+    robot = core_robot(anchors, limits)
+    tf = planner_module.fastest_time(start, goal, mode=mode,
+                                     counterweights=None if mc is None else mc, robot=robot)
+    assert abs(tf - direct.time) < FASTEST_TOL, (tf, direct.time, direct.lower)
+    # and the core agrees with itself: feasible just above, infeasible just below
+    above = planner_module.plan(start, goal, tf + 2e-3, mode=mode, counterweights=mc,
+                                robot=robot)
+    assert above.success, f'{above.status}: {above.message}'
+    below = planner_module.plan(start, goal, tf - 5e-3, mode=mode, counterweights=mc,
+                                robot=robot)
+    assert below.status == 'infeasible'
+    assert below.fastest_feasible_time == pytest.approx(tf, abs=1e-3)
