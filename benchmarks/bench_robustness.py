@@ -1,55 +1,130 @@
 """
-Convergence of the automatic initial guess on seeded random tasks.
+Robustness of the planner on seeded random tasks, with the default limits (issue 9).
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/bench_robustness.py [--tasks 300] [--seed 7]
+    .venv/bin/python benchmarks/bench_robustness.py [--paper 300] [--four 100] [--six 100]
+        [--seed 7] [--verify] [--limits-off]
 
-Draws rest-to-rest tasks inside the paper robot's workspace (start and goal inside 80 % of
-the anchor triangle, z from 0.2 m to 1.3 m, motion times log-uniform from 0.3 s to 3 s),
-plans each in both modes with the default options (time budget 2 s), and prints how many
-converged, the solve-time distribution, and every failure.
+Task sets (reproducible from the seed): the paper robot with start and goal anywhere in the
+anchors' hull shrunk by 10 % and z from 0.3 m to 1.45 m (the anchors are at 1.5 m), a
+four-cable robot (anchors at (+-1, +-1, 1.6) m) and a six-cable robot (a hexagon of radius
+1.2 m at 1.6 m), z up to 1.5 m for those; tf log-uniform from 0.2 s to 30 s. Every task is
+planned in both modes with the default options (time budget 2 s) and the default limits
+(T >= 0, z >= 0), and counted as
+
+- success: a plan that keeps every limit;
+- infeasible: the planner says no motion within the limits exists in tf; with --verify the
+  independent direct method of test/direct_reference.py is asked too (confirmed when it
+  finds no feasible motion either);
+- failed: any other status.
+
+It prints, per set and mode, the counts, the share answered correctly (success, or a
+confirmed infeasible; without --verify every 'infeasible' counts as answered), median and
+p99 solve times, and every failure. ``--limits-off`` plans the paper's unconstrained problem
+(every limit switched off) instead: the fast path alone.
 """
 
 import argparse
-import statistics
+import math
+import os
+import sys
 
-from cable_balance_planner import paper_robot, plan
+from cable_balance_planner import plan, RobotParameters
 import numpy as np
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
+import direct_reference as ref  # noqa: E402, I100
 
-def tasks(count, seed):
-    """Yield `count` seeded (start, goal, tf)."""
+SETS = {
+    'paper': (tuple(map(tuple, ref.paper_anchors())), 1.45),
+    'four': (((1.0, 1.0, 1.6), (-1.0, 1.0, 1.6), (-1.0, -1.0, 1.6), (1.0, -1.0, 1.6)), 1.5),
+    'six': (tuple((1.2 * math.cos(k * math.pi / 3), 1.2 * math.sin(k * math.pi / 3), 1.6)
+                  for k in range(6)), 1.5),
+}
+
+
+def tasks(anchors, count, seed, z_top):
+    """Yield `count` seeded (start, goal, tf) in the hull shrunk by 10 %, 0.3 <= z <= z_top."""
     rng = np.random.default_rng(seed)
-    P = paper_robot().P[:, :2]
+    xy = np.asarray(anchors)[:, :2]
+    centre = xy.mean(axis=0)
     for _ in range(count):
-        a, b = (np.append(0.8 * rng.dirichlet([2.0] * 3) @ P, rng.uniform(0.2, 1.3))
-                for _ in range(2))
-        yield a, b, float(np.exp(rng.uniform(np.log(0.3), np.log(3.0))))
+        ends = []
+        for _ in range(2):
+            w = rng.dirichlet([1.0] * len(xy))
+            ends.append(np.append(centre + 0.9 * (w @ xy - centre), rng.uniform(0.3, z_top)))
+        yield ends[0], ends[1], float(np.exp(rng.uniform(np.log(0.2), np.log(30.0))))
+
+
+def direct_feasible(robot, a, b, tf, mode):
+    """Whether the direct method finds a motion within the robot's limits."""
+    sol = ref.solve_direct(robot.P, robot.mass, robot.pulley_radius, robot.pulley_inertia,
+                           robot.damping, robot.gravity, a, b, tf,
+                           counterweights=np.zeros(robot.n_cables) if mode == 'fixed' else None,
+                           min_tension=robot.min_tension, max_tension=robot.max_tension,
+                           max_torque=np.array(robot.max_torque), min_height=robot.min_height,
+                           n_intervals=60, tol=1e-8)
+    return bool(sol.success)
+
+
+def run_set(name, count, seed, verify, limits_off):
+    """Plan one task set in both modes; print its summary; return the rows."""
+    anchors, z_top = SETS[name]
+    robot = RobotParameters(anchors=anchors)
+    if limits_off:
+        robot = robot.without_limits()
+    plan(*next(tasks(anchors, 1, seed, z_top)), robot=robot, compare=False)   # warm-up
+    rows = []
+    for mode in ('fixed', 'balanced'):
+        times, counts, failures = [], {'success': 0, 'infeasible': 0, 'confirmed': 0,
+                                       'failed': 0}, []
+        for k, (a, b, tf) in enumerate(tasks(anchors, count, seed, z_top)):
+            result = plan(a, b, tf, mode=mode, robot=robot, compare=False)
+            times.append(result.solve_time_ms)
+            if result.success:
+                counts['success'] += 1
+            elif result.status == 'infeasible':
+                counts['infeasible'] += 1
+                if verify and not direct_feasible(robot, a, b, tf, mode):
+                    counts['confirmed'] += 1
+                elif verify:
+                    failures.append((k, tf, a, b, 'infeasible, but the direct method '
+                                     'found a feasible motion'))
+            else:
+                counts['failed'] += 1
+                failures.append((k, tf, a, b, f'{result.status}: {result.message[:90]}'))
+        answered = counts['success'] + (counts['confirmed'] if verify
+                                        else counts['infeasible'])
+        q = np.percentile(times, [50, 99])
+        confirmed = f' ({counts["confirmed"]} confirmed)' if verify else ''
+        print(f'{name:5s} {mode:8s} {count} tasks: {counts["success"]} success, '
+              f'{counts["infeasible"]} infeasible{confirmed}, {counts["failed"]} failed; '
+              f'answered {100.0 * answered / count:.1f} %; solve ms median {q[0]:.0f}, '
+              f'p99 {q[1]:.0f}', flush=True)
+        for k, tf, a, b, what in failures:
+            print(f'      task {k}: {np.round(a, 4).tolist()} -> {np.round(b, 4).tolist()}, '
+                  f'tf {tf:.4f} s: {what}', flush=True)
+        rows.append((name, mode, counts, answered, q))
+    return rows
 
 
 def main():
     """Run the benchmark and print the summary."""
-    parser = argparse.ArgumentParser(description='Convergence on random tasks.')
-    parser.add_argument('--tasks', type=int, default=300)
+    parser = argparse.ArgumentParser(description='Robustness on seeded random tasks.')
+    parser.add_argument('--paper', type=int, default=300)
+    parser.add_argument('--four', type=int, default=100)
+    parser.add_argument('--six', type=int, default=100)
     parser.add_argument('--seed', type=int, default=7)
+    parser.add_argument('--verify', action='store_true',
+                        help='check every infeasible answer with the direct method')
+    parser.add_argument('--limits-off', action='store_true',
+                        help='plan the unconstrained problem (the fast path alone)')
     args = parser.parse_args()
-    plan((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0, compare=False)     # warm-up
-    for mode in ('balanced', 'fixed'):
-        times, failures, bounded = [], [], 0
-        for k, (a, b, tf) in enumerate(tasks(args.tasks, args.seed)):
-            result = plan(a, b, tf, mode=mode, compare=False)
-            times.append(result.solve_time_ms)
-            bounded += bool(result.active_bounds)
-            if not result.success:
-                failures.append((k, tf, float(np.linalg.norm(b - a)), result.status))
-        q = np.percentile(times, [50, 90, 99])
-        print(f'{mode:9s} converged {args.tasks - len(failures)}/{args.tasks}'
-              f'{f", {bounded} with masses at a bound" if mode == "balanced" else ""}; '
-              f'solve ms median {q[0]:.1f}, p90 {q[1]:.1f}, p99 {q[2]:.1f}, '
-              f'max {max(times):.0f}, mean {statistics.mean(times):.1f}')
-        for k, tf, distance, status in failures:
-            print(f'          failed: task {k}, tf {tf:.2f} s, move {distance:.2f} m: {status}')
+    for name in SETS:
+        count = getattr(args, name)
+        if count > 0:
+            run_set(name, count, args.seed, args.verify, args.limits_off)
 
 
 if __name__ == '__main__':

@@ -57,7 +57,10 @@ def build_parser():
 
 def main(argv=None):
     """Run the offline planner; return the exit code."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.final_time is None and not args.fastest:
+        parser.error('the following arguments are required: --final-time')
     if args.plot is not None:
         try:
             require_matplotlib()
@@ -76,8 +79,6 @@ def main(argv=None):
             raise ValueError(f'--samples must be >= 2, got {args.samples}')
         if args.fastest:
             return print_fastest(args, mode, counterweights, config)
-        if args.final_time is None:
-            raise ValueError('--final-time is required (or ask for --fastest)')
         result = plan(args.start, args.goal, args.final_time, mode=mode,
                       counterweights=counterweights, robot=config.robot,
                       compare=not args.no_compare, **config.options.__dict__)

@@ -116,6 +116,9 @@ def plot_torques(*results, samples=SAMPLES):
     """
     Plot the motor torque tau_i(t) of each pulley, one axes per pulley (Figs 6-8, 12-14).
 
+    The lines +-tau_max show the motor limit (when finite) and the intervals where it is
+    active are shaded in the plan's colour.
+
     Parameters
     ----------
     *results : PlanResult
@@ -136,6 +139,12 @@ def plot_torques(*results, samples=SAMPLES):
             ax.plot(tr.t, tr.tau[i], label=plan_label(result), gid=plan_name(result),
                     **STYLES[plan_name(result)])
         ax.axhline(0.0, color='0.6', linewidth=0.8)
+        tau_max = results[0].robot.tau_max[i]
+        if np.isfinite(tau_max):
+            for sign in (1.0, -1.0):
+                ax.axhline(sign * tau_max, color='0.3', linestyle=':', gid='max_torque',
+                           label=fr'$\pm\tau_{{max}}$ = {tau_max:g} N m' if sign > 0 else None)
+        _shade_active(ax, results, i, ('max_torque',))
         ax.set_title(f'pulley {i + 1}')
         ax.set_ylabel(fr'torque $\tau_{{{i + 1}}}$ (N m)')
     axes[0].legend(loc='best', fontsize='small')
@@ -145,10 +154,12 @@ def plot_torques(*results, samples=SAMPLES):
 
 def plot_tensions(*results, samples=SAMPLES):
     """
-    Plot the tension T_i(t) of each cable (eq. 15) with the minimum-tension line (Figs 9, 15).
+    Plot the tension T_i(t) of each cable (eq. 15) with the tension limits (Figs 9, 15).
 
-    The grey band below the line (the robot's ``min_tension``) is where a cable would go
-    slack; a marker shows the smallest tension of each plan and cable.
+    The grey bands beyond the lines (the robot's ``min_tension`` and ``max_tension``) are
+    where a cable would go slack or be overloaded; the time intervals where a limit is
+    active are shaded in the plan's colour; a marker shows the smallest tension of each
+    plan and cable.
 
     Parameters
     ----------
@@ -178,18 +189,36 @@ def plot_tensions(*results, samples=SAMPLES):
                         va='top', fontsize='small', color=STYLES[name]['color'],
                         bbox={'facecolor': 'white', 'edgecolor': 'none', 'alpha': 0.8,
                               'pad': 1.0})
-        ax.axhline(robot.min_tension, color='0.3', linestyle=':', gid='min_tension',
-                   label=f'min tension {robot.min_tension:g} N')
         bottom, top = ax.get_ylim()
         margin = 0.08 * (top - bottom)
-        bottom = min(bottom, robot.min_tension - margin)
-        ax.axhspan(bottom - margin, robot.min_tension, color='0.88', zorder=0)
+        if np.isfinite(robot.min_tension):
+            ax.axhline(robot.min_tension, color='0.3', linestyle=':', gid='min_tension',
+                       label=f'min tension {robot.min_tension:g} N')
+            bottom = min(bottom, robot.min_tension - margin)
+            ax.axhspan(bottom - margin, robot.min_tension, color='0.88', zorder=0)
+        if np.isfinite(robot.max_tension):
+            ax.axhline(robot.max_tension, color='0.3', linestyle='--', gid='max_tension',
+                       label=f'max tension {robot.max_tension:g} N')
+            top = max(top, robot.max_tension + margin)
+            ax.axhspan(robot.max_tension, top + margin, color='0.88', zorder=0)
         ax.set_ylim(bottom, top)
+        _shade_active(ax, results, i, ('min_tension', 'max_tension'))
         ax.set_title(f'cable {i + 1}')
         ax.set_ylabel(f'tension $T_{{{i + 1}}}$ (N)')
     axes[0].legend(loc='best', fontsize='small')
     fig.suptitle(f'Cable tensions, {task_title(results[0])}')
     return fig
+
+
+def _shade_active(ax, results, cable, limits):
+    """Shade, in each plan's colour, the time intervals where one of `limits` is active."""
+    for result in results:
+        name = plan_name(result)
+        for arc in result.active_limits:
+            if arc['limit'] in limits and arc['cable'] == cable + 1:
+                end = max(arc['t_end'], arc['t_start'] + 1e-3 * result.final_time)
+                ax.axvspan(arc['t_start'], end, color=STYLES[name]['color'], alpha=0.15,
+                           zorder=0, gid=f"{name}:active:{arc['limit']}")
 
 
 def plot_robot(*results, samples=SAMPLES):

@@ -21,6 +21,9 @@ from direct_reference import solve_direct
 import numpy as np
 import pytest
 
+# The paper's problem: every limit off (the constrained one: test_limits_crosscheck.py).
+UNLIMITED = paper_robot().without_limits()
+
 RTOL = 1e-4
 # "Never higher" is checked on the converged indirect solution (solver tol 1e-6, objective
 # error ~1e-7 relative; at the default tol 1e-4 nearly balanced motions with J ~ 1e-4 are
@@ -52,9 +55,10 @@ PATHS = {'path1': ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0),
 def test_indirect_equals_direct(name, mode):
     start, goal, tf = PATHS[name]
     robot = paper_robot()
-    indirect = plan(start, goal, tf, mode=mode, compare=False)
+    indirect = plan(start, goal, tf, mode=mode, robot=UNLIMITED, compare=False)
     assert indirect.success, f'{indirect.status}: {indirect.message}'
-    converged = plan(start, goal, tf, mode=mode, compare=False, tol=CONVERGED_TOL)
+    converged = plan(start, goal, tf, mode=mode, robot=UNLIMITED, compare=False,
+                     tol=CONVERGED_TOL)
     assert converged.success, f'{converged.status}: {converged.message}'
     direct = solve_direct(robot.P, robot.mass, robot.pulley_radius, robot.pulley_inertia,
                           robot.damping, robot.gravity, start, goal, tf,
@@ -71,7 +75,8 @@ def test_indirect_equals_direct(name, mode):
 
 
 def test_the_random_paths_exercise_the_counterweight_bounds():
-    active = [plan(*path, compare=False).active_bounds for path in random_paths()]
+    active = [plan(*path, robot=UNLIMITED, compare=False).active_bounds
+              for path in random_paths()]
     assert sum(1 for bounds in active if bounds) >= 2, active
 
 
@@ -84,7 +89,7 @@ HARD_BALANCED = ((-0.26031525, -0.09398052, 0.72634329), (-0.05445652, 0.5520370
 
 def test_hard_balanced_task_reaches_the_direct_optimum():
     robot = paper_robot()
-    result = plan(*HARD_BALANCED, compare=False)
+    result = plan(*HARD_BALANCED, robot=UNLIMITED, compare=False)
     assert result.success, f'{result.status}: {result.message}'
     direct = solve_direct(robot.P, robot.mass, robot.pulley_radius, robot.pulley_inertia,
                           robot.damping, robot.gravity, *HARD_BALANCED)

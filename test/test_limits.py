@@ -71,7 +71,7 @@ def test_unbalanced_path1_keeps_every_cable_taut(path1_unconstrained):
 
 @pytest.mark.parametrize('mode', ['fixed', 'balanced'])
 def test_min_tension_5_holds_densely_and_costs_more(path1_min_tension_5, path1_unconstrained,
-                                                   mode):
+                                                    mode):
     result = path1_min_tension_5[mode]
     assert result.success, result.message
     tr = dense(result)

@@ -12,7 +12,7 @@ import struct
 import subprocess
 import sys
 
-from cable_balance_planner import cli, plan, plots
+from cable_balance_planner import cli, plan, plots, RobotParameters
 import numpy as np
 import pytest
 
@@ -107,9 +107,32 @@ def test_tension_figure_marks_minimum_and_bound(mpl, plans):
             marker = lines[f'{plots.plan_name(result)}:min']
             assert marker.get_xdata()[0] == result.min_tension_time[i]
             assert marker.get_ydata()[0] == result.min_tension[i]
-    # The unbalanced Path 1 dips below zero tension in cable 2; the axes show it.
-    assert plans[0].min_tension[1] < 0.0 < plans[1].min_tension[1]
-    assert fig.axes[1].get_ylim()[0] < plans[0].min_tension[1]
+    # Unconstrained, the unbalanced Path 1 dips below zero tension in cable 2; within the
+    # default limits it keeps T >= 0 N, and the axes show the band below the bound.
+    assert plans[0].min_tension[1] >= -1e-6 and plans[0].constrained
+    assert fig.axes[1].get_ylim()[0] < 0.0
+
+
+def test_figures_draw_the_limits_and_shade_the_active_arcs(mpl):
+    robot = RobotParameters(min_tension=5.0, max_tension=40.0, max_torque=0.95)
+    result = plan(*PATH_1, mode='fixed', robot=robot, compare=False)
+    assert result.success and result.active_limits
+    tensions = plots.plot_tensions(result, samples=SAMPLES)
+    torques = plots.plot_torques(result, samples=SAMPLES)
+    for i in range(3):
+        lines = lines_by_gid(tensions.axes[i])
+        assert lines['min_tension'].get_ydata()[0] == 5.0
+        assert lines['max_tension'].get_ydata()[0] == 40.0
+        assert {line.get_ydata()[0] for line in torques.axes[i].get_lines()
+                if line.get_gid() == 'max_torque'} == {0.95, -0.95}
+    for arc in result.active_limits:
+        fig = tensions if arc['limit'] in ('min_tension', 'max_tension') else torques
+        ax = fig.axes[arc['cable'] - 1]
+        spans = [p for p in ax.patches
+                 if p.get_gid() == f"{plots.plan_name(result)}:active:{arc['limit']}"]
+        assert spans, arc
+        x0 = min(p.get_x() if hasattr(p, 'get_x') else p.get_xy()[0][0] for p in spans)
+        assert x0 == pytest.approx(arc['t_start'])
 
 
 def test_robot_view_shows_anchors_cables_path_and_counterweights(mpl, plans):

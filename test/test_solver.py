@@ -13,6 +13,9 @@ from numpy.testing import assert_allclose
 import numpy_model as ref
 import pytest
 
+# The paper's problem: every limit off (limits: test_limits.py).
+UNLIMITED = paper_robot().without_limits()
+
 # (start, goal, tf, unbalanced J, balanced J, counterweights), paper Tables 2-7.
 PAPER_PATHS = {
     'path1': ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0, 0.6186, 0.1600,
@@ -25,7 +28,7 @@ FAST_MOVE = ((0.3, 0.0, 0.8), (-0.3, 0.0, 0.8), 0.4)
 
 @pytest.fixture(scope='module')
 def paper_results():
-    return {name: plan(*path[:3]) for name, path in PAPER_PATHS.items()}
+    return {name: plan(*path[:3], robot=UNLIMITED) for name, path in PAPER_PATHS.items()}
 
 
 @pytest.mark.parametrize('name', PAPER_PATHS)
@@ -40,12 +43,11 @@ def test_paper_tables(paper_results, name):
 
 
 def test_paper_path1_tensions(paper_results):
-    """The unbalanced Path 1 slackens cable 2 slightly near t = 0; the balanced one does not."""
+    """Unconstrained, the unbalanced Path 1 slackens cable 2 near t = 0; the balanced one not."""
     balanced = paper_results['path1']
     assert balanced.tension_feasible
     assert np.min(balanced.min_tension) > 3.0
-    unbalanced = plan(*PAPER_PATHS['path1'][:3], mode='fixed', compare=False)
-    assert not unbalanced.tension_feasible
+    unbalanced = plan(*PAPER_PATHS['path1'][:3], mode='fixed', compare=False, robot=UNLIMITED)
     assert np.argmin(unbalanced.min_tension) == 1
     assert -0.2 < np.min(unbalanced.min_tension) < 0.0
     assert unbalanced.min_tension_time[1] < 0.05
@@ -109,7 +111,7 @@ def test_torques_are_inverse_dynamics_of_the_motion(paper_results, name):
 def test_fixed_mode_at_the_optimum_reproduces_the_balanced_objective(paper_results):
     balanced = paper_results['path1']
     fixed = plan(*PAPER_PATHS['path1'][:3], mode='fixed',
-                 counterweights=balanced.counterweights, compare=False)
+                 counterweights=balanced.counterweights, compare=False, robot=UNLIMITED)
     assert fixed.success
     assert abs(fixed.objective / balanced.objective - 1.0) < 1e-6
     assert_allclose(fixed.dJ_dmc, 0.0, atol=1e-5)
@@ -119,14 +121,15 @@ def test_sensitivity_mu_matches_finite_differences_of_the_objective():
     """In fixed mode, -mu(tf) = dJ/dmc (eq. 36): check against re-solving at mc +- h."""
     start, goal, tf = PAPER_PATHS['path2'][:3]
     mc = np.array([0.5, 1.0, 1.5])
-    base = plan(start, goal, tf, mode='fixed', counterweights=mc, compare=False, tol=1e-6)
+    base = plan(start, goal, tf, mode='fixed', counterweights=mc, compare=False, tol=1e-6,
+                robot=UNLIMITED)
     h = 1e-3
     for i in range(3):
         e = np.eye(3)[i] * h
         up = plan(start, goal, tf, mode='fixed', counterweights=mc + e, compare=False,
-                  tol=1e-6)
+                  tol=1e-6, robot=UNLIMITED)
         down = plan(start, goal, tf, mode='fixed', counterweights=mc - e, compare=False,
-                    tol=1e-6)
+                    tol=1e-6, robot=UNLIMITED)
         fd = (up.objective - down.objective) / (2 * h)
         assert abs(base.dJ_dmc[i] - fd) < 1e-4 * max(1.0, abs(fd))
 
@@ -137,12 +140,13 @@ def test_balanced_optimum_is_a_local_minimum_in_the_masses(paper_results):
     rng = np.random.default_rng(11)
     for _ in range(3):
         mc = balanced.counterweights + rng.normal(scale=0.05, size=3)
-        other = plan(start, goal, tf, mode='fixed', counterweights=mc, compare=False)
+        other = plan(start, goal, tf, mode='fixed', counterweights=mc, compare=False,
+                     robot=UNLIMITED)
         assert other.objective > balanced.objective
 
 
 def test_fast_motion_holds_a_counterweight_at_zero_with_kkt():
-    result = plan(*FAST_MOVE)
+    result = plan(*FAST_MOVE, robot=UNLIMITED)
     assert result.success, result.message
     assert result.active_bounds, 'the unconstrained optimum has a negative mass here'
     assert np.all(result.counterweights >= 0.0)
@@ -155,7 +159,8 @@ def test_fast_motion_holds_a_counterweight_at_zero_with_kkt():
     # releasing the bound inwards only costs
     for i in result.active_bounds:
         mc = result.counterweights + 0.02 * np.eye(3)[i]
-        other = plan(*FAST_MOVE, mode='fixed', counterweights=mc, compare=False)
+        other = plan(*FAST_MOVE, mode='fixed', counterweights=mc, compare=False,
+                     robot=UNLIMITED)
         assert other.objective >= result.objective
 
 
@@ -173,7 +178,7 @@ def test_upper_counterweight_bound():
 
 def test_four_cable_robot_plans_minimum_norm_torques():
     robot = RobotParameters(anchors=((-1.0, -1.0, 1.6), (1.1, -0.9, 1.5), (1.0, 1.0, 1.7),
-                                     (-0.9, 1.1, 1.5)), mass=2.5)
+                                     (-0.9, 1.1, 1.5)), mass=2.5).without_limits()
     result = plan((0.3, -0.2, 0.9), (-0.2, 0.3, 0.5), 1.2, robot=robot)
     assert result.success, result.message
     assert result.counterweights.shape == (4,)
@@ -185,7 +190,7 @@ def test_four_cable_robot_plans_minimum_norm_torques():
 
 
 def test_time_budget_ends_a_solve_with_a_status():
-    result = plan(*PAPER_PATHS['path1'][:3], time_budget=1e-4)
+    result = plan(*PAPER_PATHS['path1'][:3], time_budget=1e-4, robot=UNLIMITED)
     assert not result.success
     assert result.status == 'time_budget'
     assert 'time budget' in result.message
@@ -195,7 +200,8 @@ def test_time_budget_ends_a_solve_with_a_status():
 
 
 def test_max_nodes_failure_is_a_status_not_an_exception():
-    result = plan(*PAPER_PATHS['path1'][:3], max_nodes=12, initial_nodes=11, tol=1e-9)
+    result = plan(*PAPER_PATHS['path1'][:3], max_nodes=12, initial_nodes=11, tol=1e-9,
+                  robot=UNLIMITED)
     assert not result.success
     assert result.status == 'max_nodes'
 
@@ -204,7 +210,7 @@ def test_start_equal_to_goal_beats_holding_still():
     """Holding still is feasible, so the optimum of a zero-length move costs no more."""
     robot = paper_robot()
     X0 = np.array([0.1, 0.1, 0.8])
-    result = plan(X0, X0, 1.0, mode='fixed', compare=False)
+    result = plan(X0, X0, 1.0, mode='fixed', compare=False, robot=UNLIMITED)
     assert result.success
     tr = result.sample(11)
     assert_allclose(tr.X[:, [0, -1]], np.column_stack([X0, X0]), atol=1e-10)

@@ -2,14 +2,14 @@
 
 import math
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
-from . import direct
 from .bvp import active_set, budget_message, SolverOptions
 from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                            solve_with_limits)
-from .direct import solve_coarse
+from .direct import fastest_coarse_time, solve_coarse
 from .guess import coarse_guess, minimum_jerk
 from .limit_check import check_limits, dense_times, violation_message
 from .limits import ConstrainedSystem
@@ -28,6 +28,14 @@ FAST_PATH_SHARE = 0.5
 # direct solve gives the guess.
 SMALL_VIOLATION = 0.2
 BARRIER_SHARE = 0.5
+# Minimality checks (`check_optimality`) run for more than three cables or slower motions
+# (s), where the extremals found from the minimum-jerk guess are known not to be minima.
+HARD_MOTION_TIME = 2.0
+# Relative margin of the checks: a fixed-mode J lower than the balanced one by more than
+# MINIMALITY_TOL, or a coarse J lower by more than COARSE_MARGIN (the coarse direct
+# solution's discretisation error is ~0.2 % in J), shows a better minimum.
+MINIMALITY_TOL = 1e-6
+COARSE_MARGIN = 0.01
 # Relative half-width of the first bracket of `fastest_time` around the coarse estimate,
 # and the shortest tf it tries, s.
 BRACKET_STEP = 0.03
@@ -197,6 +205,107 @@ def solve_plan(system, model, start, goal, final_time, mode, mc, options, deadli
     """
     Solve one checked request within the limits of ``model.robot``; return a PlanResult.
 
+    `solve_extremal` finds an extremal within the limits; `check_optimality` then makes
+    sure that it is a minimum worth reporting (and replaces it when it is not).
+    """
+    result = solve_extremal(system, model, start, goal, final_time, mode, mc, options,
+                            deadline)
+    if not result.success:
+        return result
+    return check_optimality(result, system, model, mc, options, deadline)
+
+
+def check_optimality(result, system, model, mc, options, deadline):
+    """
+    Check that a successful plan is a minimum, not only an extremal; keep the best found.
+
+    The indirect method finds extremals. Where several are known to exist (more than three
+    cables, or motions slower than `HARD_MOTION_TIME`, where J(mc) has several minima), two
+    independent checks run before ``success``:
+
+    - balanced mode: the fixed-mode optimum at the returned masses must not be lower (else
+      the trajectory is not even a minimum for its own masses); a lower one restarts the
+      balanced solve from it;
+    - the coarse direct solve (multi-started in the masses) must not find a lower J
+      beyond its discretisation error (`COARSE_MARGIN`); a lower one restarts the indirect
+      method from it.
+
+    The outcome is in ``result.optimality_check``: what was checked, the objectives found,
+    and whether the answer was replaced.
+    """
+    robot = model.robot
+    hard = robot.n_cables > 3 or result.final_time > HARD_MOTION_TIME
+    if not hard:
+        result.optimality_check = {'level': 'extremal', 'checks': [], 'replaced': False,
+                                   'note': 'minimality checks run for n > 3 cables or '
+                                           f'tf > {HARD_MOTION_TIME:g} s'}
+        return result
+    best, checks = result, []
+    start, goal, tf = result.start, result.goal, result.final_time
+    tolerance = MINIMALITY_TOL * max(abs(result.objective), 1e-12)
+    if result.mode == 'balanced' and time.perf_counter() < deadline:
+        fixed = solve_extremal(system, model, start, goal, tf, 'fixed',
+                               np.array(result.counterweights), options, deadline)
+        passed = not fixed.success or fixed.objective >= result.objective - tolerance
+        checks.append({'check': 'fixed-mode optimum at the returned masses',
+                       'objective': fixed.objective if fixed.success else None,
+                       'passed': bool(passed)})
+        if not passed:
+            best = _better(best, _rebalance(fixed, system, model, options, deadline))
+    if time.perf_counter() < deadline:
+        coarse = solve_coarse(robot, start, goal, tf, mc_fixed=mc, limits=robot.has_limits,
+                              time_limit=deadline - time.perf_counter())
+        passed = (None if not coarse.success
+                  else bool(coarse.objective >= best.objective * (1.0 - COARSE_MARGIN)))
+        checks.append({'check': 'coarse direct solve (multi-start in the masses)',
+                       'objective': coarse.objective if coarse.success else None,
+                       'passed': passed,
+                       **({} if coarse.success else {'note': coarse.message[:120]})})
+        if passed is False:
+            best = _better(best, _globalised(system, model, start, goal, tf, result.mode,
+                                             mc, options, deadline, coarse=coarse))
+    else:
+        checks.append({'check': 'coarse direct solve', 'passed': None,
+                       'note': 'no time left in the budget'})
+    best.optimality_check = {'level': 'checked', 'checks': checks,
+                             'replaced': best is not result}
+    return best
+
+
+def _better(current, candidate):
+    """Return the candidate if it is a successful plan with a clearly lower J, else current."""
+    if candidate is not None and candidate.success and (
+            candidate.objective < current.objective * (1.0 - MINIMALITY_TOL)):
+        return candidate
+    return current
+
+
+def _rebalance(fixed, system, model, options, deadline):
+    """Restart the balanced solve from a fixed-mode solution (its masses free)."""
+    robot = model.robot
+    mc = np.array(fixed.counterweights)
+    free = (mc > 0.0) & (mc < robot.counterweight_max)
+    if fixed.constrained:
+        guess = SimpleNamespace(sol=SimpleNamespace(x=fixed.mesh, y=fixed.sol(fixed.mesh)),
+                                mc=mc, free=free)
+        result = _solve_constrained(model, fixed.start, fixed.goal, fixed.final_time,
+                                    'balanced', None, options, deadline, fixed.objective,
+                                    guess=guess)
+        return result if result.success else None
+    bvp = active_set(system, fixed.start, fixed.goal, fixed.mesh, fixed.sol(fixed.mesh), mc,
+                     free, options, deadline, balanced=True, mc_max=robot.counterweight_max)
+    result = _result(bvp, system, model, fixed.start, fixed.goal, fixed.final_time,
+                     'balanced')
+    if not result.success:
+        return None
+    check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+    return _with_check(result, check) if check.feasible else None
+
+
+def solve_extremal(system, model, start, goal, final_time, mode, mc, options, deadline):
+    """
+    Find an extremal of one checked request within the limits; return a PlanResult.
+
     1. The fast path: the unconstrained optimum (the paper's problem) from the
        minimum-jerk guess and its continuations, with at most `FAST_PATH_SHARE` of the
        budget; if it keeps every limit on a dense sampling it is the answer.
@@ -275,9 +384,10 @@ def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadli
     return _with_check(result, check)
 
 
-def _globalised(system, model, start, goal, final_time, mode, mc, options, deadline):
+def _globalised(system, model, start, goal, final_time, mode, mc, options, deadline,
+                coarse=None):
     """
-    Solve from a coarse direct solution, or prove the request infeasible.
+    Solve from a coarse direct solution (`coarse`, or solved here), or prove infeasibility.
 
     Returns
     -------
@@ -289,8 +399,9 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     remaining = deadline - time.perf_counter()
     if remaining <= 0.0:
         return None
-    coarse = solve_coarse(robot, start, goal, final_time, mc_fixed=mc,
-                          limits=robot.has_limits, time_limit=remaining)
+    if coarse is None:
+        coarse = solve_coarse(robot, start, goal, final_time, mc_fixed=mc,
+                              limits=robot.has_limits, time_limit=remaining)
     if coarse.status == 'infeasible':
         return _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline)
     if not coarse.success:
@@ -317,12 +428,13 @@ def _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline):
     result = PlanResult(success=False, status='infeasible', message=coarse.message,
                         mode=mode, start=start, goal=goal, final_time=final_time,
                         robot=robot, counterweights=None)
-    if time.perf_counter() < deadline and hasattr(direct, 'fastest_coarse_time'):
-        fastest = direct.fastest_coarse_time(robot, start, goal, mc_fixed=mc,
+    if time.perf_counter() < deadline:
+        fastest = fastest_coarse_time(robot, start, goal, mc_fixed=mc,
                                       time_limit=deadline - time.perf_counter())
         if fastest.status == 'success':
+            # the coarse estimate (limits at its nodes): fastest_time() refines it to 1 ms
             result.fastest_feasible_time = float(fastest.final_time)
-            result.message += ('; the fastest feasible motion time found is '
+            result.message += ('; the fastest feasible motion time found is about '
                                f'{fastest.final_time:.3f} s')
     return result
 
@@ -450,10 +562,9 @@ def _hold_time(robot, start, goal, mode, counterweights, solver_options):
 def _bracket(robot, start, goal, mc, feasible, max_final_time):
     """Return (lo, hi): lo infeasible (or 0), hi feasible (None if none found)."""
     estimate = None
-    if hasattr(direct, 'fastest_coarse_time'):
-        coarse = direct.fastest_coarse_time(robot, start, goal, mc_fixed=mc)
-        if coarse.status == 'success' and np.isfinite(coarse.final_time):
-            estimate = float(coarse.final_time)
+    coarse = fastest_coarse_time(robot, start, goal, mc_fixed=mc)
+    if coarse.status == 'success' and np.isfinite(coarse.final_time):
+        estimate = float(coarse.final_time)
     if estimate is None:
         estimate = 1.0
     hi = estimate * (1.0 + BRACKET_STEP)

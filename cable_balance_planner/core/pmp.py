@@ -97,7 +97,8 @@ FUNCTION_NAMES = ('f', 'f_jac', 'tau', 'psi_2', 'H', 'trajectory')
 @lru_cache(maxsize=None)
 def _canonical_functions(n):
     """Compiled functions for n cables (loaded from the cache without rebuilding them)."""
-    return compile_functions(lambda: _build_canonical_functions(n), f'cbp_canonical_{n}', names=FUNCTION_NAMES,
+    return compile_functions(lambda: _build_canonical_functions(n), f'cbp_canonical_{n}',
+                             names=FUNCTION_NAMES,
                              key_files=[__file__, dynamics.__file__, codegen.__file__])
 
 

@@ -51,7 +51,7 @@ def summary(result):
 
 
 def limits_of(robot):
-    """The robot's limits, JSON-ready (None for a limit that is off)."""
+    """Return the robot's limits, JSON-ready (None for a limit that is off)."""
     return _clean({'min_tension': robot.min_tension, 'max_tension': robot.max_tension,
                    'max_torque': list(robot.max_torque), 'min_height': robot.min_height})
 
