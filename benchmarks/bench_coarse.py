@@ -1,0 +1,87 @@
+"""
+Solve time and outcome of the coarse direct solve (`core.direct.solve_coarse`).
+
+Run from the repository root::
+
+    .venv/bin/python benchmarks/bench_coarse.py [--tasks 30] [--seed 11] [--intervals 30]
+
+Draws seeded rest-to-rest tasks for three robots - the paper's (n = 3), a four-cable robot
+with anchors at (+-1, +-1, 1.6) m and a six-cable hexagon of radius 1.2 m at 1.6 m -
+with start and goal inside the anchors' hull shrunk by 10 %, z from 0.3 m to 0.05 m
+below the anchors and tf log-uniform from 0.2 s to 30 s, and solves each in fixed mode
+(mc = 0) and balanced mode with the default limits (min_tension 0 N, the floor at 0 m).
+Prints, per robot and mode, how many tasks ended 'success', 'infeasible' and 'failed',
+and the median, p90 and largest solve time (the NLPs are built before timing). No ROS.
+"""
+
+import argparse
+import math
+
+from cable_balance_planner.core.direct import solve_coarse
+from cable_balance_planner.core.robot import paper_robot, RobotParameters
+import numpy as np
+
+
+def robots():
+    """Return the three robots of the benchmark, by name."""
+    hexagon = tuple((1.2 * math.cos(k * math.pi / 3), 1.2 * math.sin(k * math.pi / 3), 1.6)
+                    for k in range(6))
+    return {'paper (n=3)': paper_robot(),
+            'square (n=4)': RobotParameters(anchors=((1, 1, 1.6), (-1, 1, 1.6),
+                                                     (-1, -1, 1.6), (1, -1, 1.6))),
+            'hexagon (n=6)': RobotParameters(anchors=hexagon)}
+
+
+def tasks(robot, count, seed):
+    """Return `count` seeded (start, goal, tf) inside the robot's workspace."""
+    rng = np.random.default_rng(seed)
+    P = robot.P
+    z_top = float(np.min(P[:, 2])) - 0.05
+    out = []
+    while len(out) < count:
+        points = []
+        for _ in range(2):
+            xy = 0.9 * rng.dirichlet([1.0] * len(P)) @ P[:, :2]
+            points.append(np.append(xy, rng.uniform(0.3, z_top)))
+        try:
+            a, b = (robot.check_position(p) for p in points)
+        except ValueError:
+            continue
+        out.append((a, b, float(np.exp(rng.uniform(np.log(0.2), np.log(30.0))))))
+    return out
+
+
+def main():
+    """Run the benchmark and print the summary."""
+    parser = argparse.ArgumentParser(description='Coarse direct solve on random tasks.')
+    parser.add_argument('--tasks', type=int, default=30)
+    parser.add_argument('--seed', type=int, default=11)
+    parser.add_argument('--intervals', type=int, default=30)
+    args = parser.parse_args()
+    for name, robot in robots().items():
+        n = robot.n_cables
+        # build every NLP of this robot before timing (fixed, balanced, least violation)
+        solve_coarse(robot, (0.0, 0.0, 0.8), (0.1, 0.0, 0.8), 0.05, mc_fixed=np.zeros(n),
+                     intervals=args.intervals)
+        for mode in ('fixed', 'balanced'):
+            counts = {'success': 0, 'infeasible': 0, 'failed': 0}
+            times, failed = [], []
+            for k, (a, b, tf) in enumerate(tasks(robot, args.tasks, args.seed)):
+                result = solve_coarse(robot, a, b, tf, intervals=args.intervals,
+                                      mc_fixed=np.zeros(n) if mode == 'fixed' else None)
+                counts[result.status] += 1
+                times.append(result.solve_time_ms)
+                if result.status == 'failed':
+                    failed.append(f'task {k}: {np.round(a, 4).tolist()} -> '
+                                  f'{np.round(b, 4).tolist()}, tf {tf:.4g} s: '
+                                  f'{result.message}')
+            q = np.percentile(times, [50, 90])
+            print(f'{name:14s} {mode:8s} success {counts["success"]:3d}, infeasible '
+                  f'{counts["infeasible"]:3d}, failed {counts["failed"]:3d} of {args.tasks}; '
+                  f'solve ms median {q[0]:.0f}, p90 {q[1]:.0f}, max {max(times):.0f}')
+            for line in failed:
+                print('    failed', line)
+
+
+if __name__ == '__main__':
+    main()
