@@ -8,7 +8,8 @@ Run from the repository root::
 Draws seeded rest-to-rest tasks for three robots - the paper's (n = 3), a four-cable robot
 with anchors at (+-1, +-1, 1.6) m and a six-cable hexagon of radius 1.2 m at 1.6 m -
 with start and goal inside the anchors' hull shrunk by 10 %, z from 0.3 m to 0.05 m
-below the anchors and tf log-uniform from 0.2 s to 30 s, and solves each in fixed mode
+below the anchors and tf log-uniform from 0.2 s to 30 s (``--z``, ``--tf`` change them;
+``--z 1.3 -0.05 --robots paper`` is the near-top set of issue 9), and solves each in fixed mode
 (mc = 0) and balanced mode with the default limits (min_tension 0 N, the floor at 0 m).
 Prints, per robot and mode, how many tasks ended 'success', 'infeasible' and 'failed',
 and the median, p90 and largest solve time (the NLPs are built before timing). No ROS.
@@ -32,22 +33,28 @@ def robots():
             'hexagon (n=6)': RobotParameters(anchors=hexagon)}
 
 
-def tasks(robot, count, seed):
-    """Return `count` seeded (start, goal, tf) inside the robot's workspace."""
+def tasks(robot, count, seed, z_range=(0.3, -0.05), tf_range=(0.2, 30.0)):
+    """
+    Return `count` seeded (start, goal, tf) inside the robot's workspace.
+
+    z is uniform in `z_range` (a value <= 0 counts from the lowest anchor height), tf
+    log-uniform in `tf_range`.
+    """
     rng = np.random.default_rng(seed)
     P = robot.P
-    z_top = float(np.min(P[:, 2])) - 0.05
+    z_anchor = float(np.min(P[:, 2]))
+    z_low, z_top = (z if z > 0.0 else z_anchor + z for z in z_range)
     out = []
     while len(out) < count:
         points = []
         for _ in range(2):
             xy = 0.9 * rng.dirichlet([1.0] * len(P)) @ P[:, :2]
-            points.append(np.append(xy, rng.uniform(0.3, z_top)))
+            points.append(np.append(xy, rng.uniform(z_low, z_top)))
         try:
             a, b = (robot.check_position(p) for p in points)
         except ValueError:
             continue
-        out.append((a, b, float(np.exp(rng.uniform(np.log(0.2), np.log(30.0))))))
+        out.append((a, b, float(np.exp(rng.uniform(*np.log(tf_range))))))
     return out
 
 
@@ -57,8 +64,16 @@ def main():
     parser.add_argument('--tasks', type=int, default=30)
     parser.add_argument('--seed', type=int, default=11)
     parser.add_argument('--intervals', type=int, default=30)
+    parser.add_argument('--z', type=float, nargs=2, default=(0.3, -0.05),
+                        help='z range, m (<= 0: below the lowest anchor)')
+    parser.add_argument('--tf', type=float, nargs=2, default=(0.2, 30.0),
+                        help='range of the log-uniform motion time, s')
+    parser.add_argument('--robots', nargs='+', default=None,
+                        help='subset of: paper square hexagon')
     args = parser.parse_args()
     for name, robot in robots().items():
+        if args.robots and name.split()[0] not in args.robots:
+            continue
         n = robot.n_cables
         # build every NLP of this robot before timing (fixed, balanced, least violation)
         solve_coarse(robot, (0.0, 0.0, 0.8), (0.1, 0.0, 0.8), 0.05, mc_fixed=np.zeros(n),
@@ -66,7 +81,8 @@ def main():
         for mode in ('fixed', 'balanced'):
             counts = {'success': 0, 'infeasible': 0, 'failed': 0}
             times, failed = [], []
-            for k, (a, b, tf) in enumerate(tasks(robot, args.tasks, args.seed)):
+            draws = tasks(robot, args.tasks, args.seed, args.z, args.tf)
+            for k, (a, b, tf) in enumerate(draws):
                 result = solve_coarse(robot, a, b, tf, intervals=args.intervals,
                                       mc_fixed=np.zeros(n) if mode == 'fixed' else None)
                 counts[result.status] += 1

@@ -268,3 +268,11 @@ def test_the_time_limit_stops_the_solve():
                           time_limit=1e-4)
     assert result.status == 'failed'
     assert 'time limit' in result.message
+
+
+def test_prepare_builds_what_a_solve_with_limits_needs():
+    direct.prepare(3)
+    before = direct._solver.cache_info()
+    result = solve_coarse(paper_robot(), *DROP)                # limits, least violation
+    assert result.status == 'infeasible'
+    assert direct._solver.cache_info().misses == before.misses

@@ -33,6 +33,7 @@ so that a solve costs only IPOPT's iterations.
 from dataclasses import dataclass, field
 from functools import lru_cache
 import math
+import threading
 import time
 
 import casadi as ca
@@ -308,14 +309,23 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
     return lay, {'x': x, 'p': p, 'f': f, 'g': g}, dg_dmc
 
 
-class _DeadlineCallback(ca.Callback):
-    """IPOPT iteration callback that stops the solve when ``self.deadline`` has passed."""
+class _StopCallback(ca.Callback):
+    """
+    IPOPT iteration callback: stops at ``self.deadline`` or after ``self.max_iter``.
+
+    Both are set per call, so that one cached solver serves every time limit and
+    iteration cap; ``self.reason`` says which one stopped the solve.
+    """
 
     def __init__(self, name, n_x, n_g, n_p):
         ca.Callback.__init__(self)
-        self.deadline = None
+        self.arm(None, None)
         self._sizes = {'x': n_x, 'f': 1, 'g': n_g, 'lam_x': n_x, 'lam_g': n_g, 'lam_p': n_p}
         self.construct(name, {})
+
+    def arm(self, deadline, max_iter):
+        """Set the deadline (perf_counter value or None) and iteration cap of a call."""
+        self.deadline, self.max_iter, self.count, self.reason = deadline, max_iter, 0, None
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -333,21 +343,45 @@ class _DeadlineCallback(ca.Callback):
         return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
 
     def eval(self, arg):  # noqa: A003 (the name CasADi calls)
-        late = self.deadline is not None and time.perf_counter() > self.deadline
-        return [1 if late else 0]
+        # called once per iteration, the first time at the starting point
+        self.count += 1
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            self.reason = 'time_limit'
+        elif self.max_iter is not None and self.count > self.max_iter:
+            self.reason = 'Maximum_Iterations_Exceeded'
+        return [1 if self.reason else 0]
 
 
 @lru_cache(maxsize=32)
-def _solver(key, max_iter, tol):
-    """IPOPT solver of structure `key` with these options, and its deadline callback."""
+def _solver(key, tol):
+    """IPOPT solver of structure `key` with tolerance `tol`, its callback and a lock."""
     lay, nlp, _ = _problem(*key)
-    callback = _DeadlineCallback(f'coarse_deadline_{abs(hash((key, max_iter, tol)))}',
-                                 lay.n_x, lay.n_g, nlp['p'].shape[0])
+    callback = _StopCallback(f'coarse_stop_{abs(hash((key, tol)))}', lay.n_x, lay.n_g,
+                             nlp['p'].shape[0])
     options = {'print_time': False, 'ipopt.sb': 'yes', 'ipopt.print_level': 0,
-               'ipopt.max_iter': int(max_iter), 'ipopt.tol': float(tol),
+               'ipopt.max_iter': 100000, 'ipopt.tol': float(tol),
                'ipopt.acceptable_tol': max(10.0 * float(tol), 1e-6),
                'ipopt.mu_strategy': 'adaptive', 'iteration_callback': callback}
-    return ca.nlpsol('coarse', 'ipopt', nlp, options), callback
+    return ca.nlpsol('coarse', 'ipopt', nlp, options), callback, threading.Lock()
+
+
+def prepare(n_cables, intervals=30, *, least_violation=True, minimum_time=False,
+            tension_rows=True, tol=1e-6):
+    """
+    Build the NLPs of `n_cables` cables ahead of the first solve (about 0.5-2 s each).
+
+    `solve_coarse` builds them on first use; a node may call this at start-up instead.
+    Which NLP a robot needs: `tension_rows` when min_tension or max_tension is finite (the
+    default robot), `least_violation` when any limit is, `minimum_time` for
+    `fastest_coarse_time`.
+    """
+    keys = [(n_cables, intervals, False, tension_rows, False)]
+    if least_violation:
+        keys.append((n_cables, intervals, False, False, True))
+    if minimum_time:
+        keys.append((n_cables, intervals, True, tension_rows, False))
+    for key in keys:
+        _solver(key, float(tol))
 
 
 # ---------------------------------------------------------------------------------------
@@ -548,17 +582,19 @@ def _run(task, key, x0, p, bounds, deadline, max_iter, tol):
     """Call IPOPT on structure `key` from x0; return a _Run."""
     if deadline is not None and time.perf_counter() >= deadline:
         return _Run(x0, np.zeros(_problem(*key)[0].n_g), math.nan, 'time_limit', 0)
-    solver, callback = _solver(key, int(max_iter), float(tol))
+    solver, callback, lock = _solver(key, float(tol))
     lbx, ubx, lbg, ubg = bounds
-    callback.deadline = deadline
-    try:
-        out = solver(x0=np.clip(x0, lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-    finally:
-        callback.deadline = None
-    stats = solver.stats()
+    with lock:                      # one IPOPT memory per cached solver: one call at a time
+        callback.arm(deadline, int(max_iter))
+        try:
+            out = solver(x0=np.clip(x0, lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        finally:
+            reason = callback.reason
+            callback.arm(None, None)
+        stats = solver.stats()
     status = stats['return_status']
     if status == 'User_Requested_Stop':
-        status = 'time_limit'
+        status = reason or status
     x = np.array(out['x']).ravel()
     if not np.all(np.isfinite(x)):
         status = 'not_finite'
