@@ -107,17 +107,27 @@ def test_collocation_satisfies_the_model_at_every_node():
     assert_allclose(result.X_dot[:, [0, -1]], 0.0, atol=1e-12)
 
 
-def test_mu_at_the_end_is_minus_the_gradient_of_the_objective():
-    """In fixed mode mu(tf) = -dJ/dmc (eq. 36): central differences of re-solved J."""
+@pytest.mark.parametrize('limited', [False, True])
+def test_mu_at_the_end_is_minus_the_gradient_of_the_objective(limited):
+    """
+    In fixed mode mu(tf) = -dJ/dmc (eq. 36): central differences of re-solved J.
+
+    With active limits too: the multipliers of the tension rows enter mu.
+    """
     start, goal, tf = PAPER_PATHS['path1'][:3]
     mc = np.array([0.5, 0.3, 1.2])
-    result = solve_coarse(FREE, start, goal, tf, mc_fixed=mc, tol=1e-10)
+    robot = replace(paper_robot(), min_tension=8.0, max_torque=0.85) if limited else FREE
+    result = solve_coarse(robot, start, goal, tf, mc_fixed=mc, tol=1e-10)
+    assert result.status == 'success', result.message
+    if limited:
+        assert np.min(tensions(result, robot)) < 8.0 + 1e-6      # active
+        assert np.max(np.abs(result.tau)) > 0.85 - 1e-6
     gradient = []
     for i in range(3):
         dm = np.zeros(3)
         dm[i] = 1e-4
-        plus, minus = (solve_coarse(FREE, start, goal, tf, mc_fixed=mc + s * dm, tol=1e-10,
-                                    guess=result) for s in (1, -1))
+        plus, minus = (solve_coarse(robot, start, goal, tf, mc_fixed=mc + s * dm,
+                                    tol=1e-10, guess=result) for s in (1, -1))
         gradient.append((plus.objective - minus.objective) / 2e-4)
     assert_allclose(-result.mu[:, -1], gradient, rtol=1e-4, atol=1e-7)
 
