@@ -245,6 +245,18 @@ def test_fastest_coarse_time_is_the_feasibility_boundary():
         above = solve_coarse(robot, start, goal, 1.03 * tf, mc_fixed=mc_fixed)
         assert below.status == 'infeasible' and above.status == 'success'
     assert fastest_coarse_time(FREE, start, goal).status == 'unbounded'
+    floor_only = replace(FREE, min_height=0.0, max_tension=100.0)   # cables may push
+    assert fastest_coarse_time(floor_only, start, goal).status == 'unbounded'
+
+
+def test_fastest_coarse_time_of_a_robot_that_cannot_even_hold_the_load():
+    robot = replace(paper_robot(), max_tension=5.0)                # m g = 29 N
+    start, goal = PAPER_PATHS['path1'][:2]
+    fastest = fastest_coarse_time(robot, start, goal, mc_fixed=np.zeros(3))
+    assert fastest.status == 'infeasible', fastest.message
+    assert math.isnan(fastest.final_time)
+    assert re.search(r'no motion time keeps the limits: even in [0-9.]+ s cable [123] would '
+                     r'need [0-9.]+ N at t = [0-9.]+ s with T_max = 5 N', fastest.message)
 
 
 def test_bad_arguments_raise_one_line_errors():

@@ -57,6 +57,9 @@ MIN_TIME_REGULARISATION = 1e-4
 # Iterations of the first attempt of a task with limits before the least-violation solve
 # takes over.
 PROBE_ITERATIONS = 40
+# Iterations of the first minimum-time attempt (from the minimum-jerk motion) before the
+# check at a long motion time takes over.
+MINIMUM_TIME_PROBE_ITERATIONS = 120
 # IPOPT return statuses that mean "no feasible point was found".
 _INFEASIBLE = ('Infeasible_Problem_Detected',)
 _LIMIT_UNITS = {'min_tension': 'N', 'max_tension': 'N', 'max_torque': 'N m',
@@ -883,20 +886,25 @@ def solve_coarse_multistart(robot, start, goal, final_time, *, starts=3, time_li
     return out
 
 
-def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_iter=500,
+def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_iter=300,
                         tol=1e-6, time_limit=None, final_time_guess=None, check=True):
     """
     Coarse fastest feasible motion time: a minimum-time NLP with the robot's limits.
 
     The same collocation, constraints and limits as `solve_coarse`, with tf a decision
-    variable; the objective is tf (1 + 1e-4 J / (tf (r m g)^2)), the small second term
-    making the torques unique. The result is then checked with `solve_coarse` at
-    tf (1 + 1e-3).
+    variable; the objective is tf (1 + 1e-4 J / (r m g)^2), the small second term making
+    the torques unique. Only a finite min_tension or max_torque bounds the motion time
+    (without them cables may push or pull without bound); else the status is 'unbounded'.
+    If the NLP does not converge from the minimum-jerk motion within 120 iterations (a
+    feasible task takes 20-70), `solve_coarse` at a long
+    motion time (10 times the guess, at least 10 s) either shows that no motion time
+    keeps the limits ('infeasible') or gives a feasible start for a second attempt. The
+    result is then checked with `solve_coarse` at tf (1 + 1e-3).
 
     Parameters
     ----------
     robot : RobotParameters
-        The robot; at least one of its limits must be finite.
+        The robot and its limits.
     start, goal : array_like, shape (3,)
         Rest positions, m.
     mc_fixed : array_like, shape (n,), optional
@@ -904,13 +912,13 @@ def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_
     intervals : int
         Collocation intervals.
     max_iter : int
-        IPOPT iterations.
+        IPOPT iterations per attempt.
     tol : float
         IPOPT tolerance.
     time_limit : float, optional
         Wall-clock seconds for the whole call.
     final_time_guess : float, optional
-        Start value of tf (default from the distance: 2 sqrt(d / (0.5 g)) + 0.2 s).
+        Start value of tf (default from the distance d: 2 sqrt(2 d / g) + 0.2 s).
     check : bool
         Confirm the result by `solve_coarse` at 1.001 tf (its result is ``solution``).
 
@@ -922,45 +930,62 @@ def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_
     t_start = time.perf_counter()
     task = _Task(robot, start, goal, mc_fixed, intervals, True)
     deadline = None if time_limit is None else t_start + float(time_limit)
+    log = {'iterations': 0}
 
-    def done(status, message, tf=math.nan, solution=None, iterations=0):
-        return FastestTime(status, message, tf, solution, iterations,
+    def done(status, message, tf=math.nan, solution=None):
+        return FastestTime(status, message, tf, solution, log['iterations'],
                            (time.perf_counter() - t_start) * 1e3)
 
-    if not task.has_limits:
-        return done('unbounded', 'no limit is finite: every motion time is feasible')
+    def remaining():
+        return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
+
+    if not (math.isfinite(task.t_min) or np.any(np.isfinite(task.tau_max))):
+        return done('unbounded', 'neither min_tension nor max_torque is finite: the motion '
+                    'time is not bounded below')
     distance = float(np.linalg.norm(task.goal - task.start))
     tf_ref = float(final_time_guess) if final_time_guess else (
-        2.0 * math.sqrt(distance / (0.5 * robot.gravity)) + 0.2)
+        2.0 * math.sqrt(2.0 * distance / robot.gravity) + 0.2)
     key = task.key(free_time=True)
     lay = _problem(*key)[0]
+
+    def minimum_time(guess, mc, tf_guess, iterations):
+        x0 = task.pack(lay, guess, mc, tf_guess, tf_guess)
+        p = np.concatenate([task.theta, [tf_guess]])
+        run = _run(task, key, x0, p, task.bounds(lay), deadline, iterations, tol)
+        log['iterations'] += run.iterations
+        return run, tf_guess
+
     mc0 = _mass_start(task, tf_ref, None)
-    guess = _minimum_jerk_guess(task, tf_ref, mc0, lay.m)
-    x0 = task.pack(lay, guess, mc0, tf_ref, tf_ref)
-    p = np.concatenate([task.theta, [tf_ref]])
-    run = _run(task, key, x0, p, task.bounds(lay), deadline, max_iter, tol)
+    run, tf_ref = minimum_time(_minimum_jerk_guess(task, tf_ref, mc0, lay.m), mc0, tf_ref,
+                               min(max_iter, MINIMUM_TIME_PROBE_ITERATIONS))
+    if not run.converged and run.status != 'time_limit':
+        tf_long = max(10.0 * tf_ref, 10.0)
+        slow = solve_coarse(robot, start, goal, tf_long, mc_fixed=mc_fixed,
+                            intervals=intervals, tol=tol, time_limit=remaining())
+        log['iterations'] += slow.iterations
+        if slow.status == 'infeasible':
+            return done('infeasible', f'no motion time keeps the limits: even in '
+                        f'{tf_long:g} s {slow.message}', solution=slow)
+        if slow.success:
+            run, tf_ref = minimum_time((slow.t, slow.X, slow.X_dot, slow.X_ddot, slow.tau),
+                                       slow.mc, tf_long, max_iter)
     if not run.converged:
-        status = 'infeasible' if run.status in _INFEASIBLE else 'failed'
-        return done(status, f'the minimum-time NLP did not converge ({run.status})',
-                    iterations=run.iterations)
+        reason = 'time limit' if run.status == 'time_limit' else run.status
+        return done('failed', f'the minimum-time NLP did not converge ({reason})')
     tf = float(run.x[lay.i_tf] * tf_ref)
-    if run.x[lay.i_tf] <= 1.01e-3:
-        return done('unbounded', f'the motion time shrank to the lower bound {tf:.3g} s: '
-                    'the limits do not bound it', iterations=run.iterations)
     if not check:
-        return done('success', 'converged', tf, None, run.iterations)
+        return done('success', 'converged', tf)
     X, V, A, tau, mc = task.unpack(lay, run.x, tf)
     t = np.linspace(0.0, tf, lay.m)
-    tf_check = tf * 1.001
-    remaining = None if deadline is None else deadline - time.perf_counter()
-    solution = solve_coarse(robot, start, goal, tf_check, mc_fixed=mc_fixed,
-                            intervals=intervals, guess=(t * 1.001, X, V / 1.001,
-                                                        A / 1.001 ** 2, tau),
+    factor = 1.001
+    solution = solve_coarse(robot, start, goal, tf * factor, mc_fixed=mc_fixed,
+                            intervals=intervals, tol=tol,
+                            guess=(t * factor, X, V / factor, A / factor ** 2, tau),
                             mc_guess=None if mc_fixed is not None else mc,
-                            time_limit=remaining)
-    iterations = run.iterations + solution.iterations
+                            time_limit=remaining())
+    log['iterations'] += solution.iterations
     if not solution.success:
         return done('failed', f'the minimum-time solution {tf:.4g} s did not check: '
-                    f'solve_coarse at {tf_check:.4g} s gave {solution.status} '
-                    f'({solution.message})', tf, solution, iterations)
-    return done('success', 'converged', tf, solution, iterations)
+                    f'solve_coarse at {tf * factor:.4g} s gave {solution.status} '
+                    f'({solution.message})', tf, solution)
+    return done('success', 'converged', tf, solution)
