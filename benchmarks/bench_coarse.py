@@ -12,7 +12,8 @@ below the anchors and tf log-uniform from 0.2 s to 30 s (``--z``, ``--tf`` chang
 ``--z 1.3 -0.05 --robots paper`` is the near-top set of issue 9), and solves each in fixed mode
 (mc = 0) and balanced mode with the default limits (min_tension 0 N, the floor at 0 m).
 Prints, per robot and mode, how many tasks ended 'success', 'infeasible' and 'failed',
-and the median, p90 and largest solve time (the NLPs are built before timing). No ROS.
+and the median, p90 and largest solve time (the NLPs are built before timing); first the
+median of ten solves of the paper's two paths (tf = 1 s). No ROS.
 """
 
 import argparse
@@ -58,6 +59,26 @@ def tasks(robot, count, seed, z_range=(0.3, -0.05), tf_range=(0.2, 30.0)):
     return out
 
 
+def paper_paths(intervals, repeat=10):
+    """Print the median solve time of the paper's Path 1 and Path 2, limits on and off."""
+    paths = {'Path 1': ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3)),
+             'Path 2': ((-0.4, -0.2, 0.55), (0.35, 0.05, 1.2))}
+    robot = paper_robot()
+    for name, (a, b) in paths.items():
+        for limits in (False, True):
+            for mode in ('fixed', 'balanced'):
+                mc = np.zeros(3) if mode == 'fixed' else None
+                solve_coarse(robot, a, b, 1.0, mc_fixed=mc, limits=limits,
+                             intervals=intervals)
+                runs = [solve_coarse(robot, a, b, 1.0, mc_fixed=mc, limits=limits,
+                                     intervals=intervals) for _ in range(repeat)]
+                times = [r.solve_time_ms for r in runs]
+                print(f'{name} {mode:8s} limits {"on " if limits else "off"}: '
+                      f'{runs[0].status}, J = {runs[0].objective:.4f}, '
+                      f'{runs[0].iterations} IPOPT iterations, median '
+                      f'{np.median(times):.1f} ms')
+
+
 def main():
     """Run the benchmark and print the summary."""
     parser = argparse.ArgumentParser(description='Coarse direct solve on random tasks.')
@@ -71,6 +92,7 @@ def main():
     parser.add_argument('--robots', nargs='+', default=None,
                         help='subset of: paper square hexagon')
     args = parser.parse_args()
+    paper_paths(args.intervals)
     for name, robot in robots().items():
         if args.robots and name.split()[0] not in args.robots:
             continue
