@@ -91,8 +91,13 @@ def main():
                         help='range of the log-uniform motion time, s')
     parser.add_argument('--robots', nargs='+', default=None,
                         help='subset of: paper square hexagon')
+    parser.add_argument('--verify', action='store_true',
+                        help='re-solve every infeasible task with twice the intervals')
+    parser.add_argument('--skip-paths', action='store_true',
+                        help="skip the timing of the paper's paths")
     args = parser.parse_args()
-    paper_paths(args.intervals)
+    if not args.skip_paths:
+        paper_paths(args.intervals)
     for name, robot in robots().items():
         if args.robots and name.split()[0] not in args.robots:
             continue
@@ -102,13 +107,19 @@ def main():
                      intervals=args.intervals)
         for mode in ('fixed', 'balanced'):
             counts = {'success': 0, 'infeasible': 0, 'failed': 0}
-            times, failed = [], []
+            times, failed, disagree = [], [], []
             draws = tasks(robot, args.tasks, args.seed, args.z, args.tf)
             for k, (a, b, tf) in enumerate(draws):
                 result = solve_coarse(robot, a, b, tf, intervals=args.intervals,
                                       mc_fixed=np.zeros(n) if mode == 'fixed' else None)
                 counts[result.status] += 1
                 times.append(result.solve_time_ms)
+                if args.verify and result.status == 'infeasible':
+                    fine = solve_coarse(robot, a, b, tf, intervals=2 * args.intervals,
+                                        mc_fixed=np.zeros(n) if mode == 'fixed' else None)
+                    if fine.status != 'infeasible':
+                        disagree.append(f'task {k}: tf {tf:.4g} s: {fine.status} with '
+                                        f'{2 * args.intervals} intervals')
                 if result.status == 'failed':
                     failed.append(f'task {k}: {np.round(a, 4).tolist()} -> '
                                   f'{np.round(b, 4).tolist()}, tf {tf:.4g} s: '
@@ -119,6 +130,11 @@ def main():
                   f'solve ms median {q[0]:.0f}, p90 {q[1]:.0f}, max {max(times):.0f}')
             for line in failed:
                 print('    failed', line)
+            if args.verify:
+                print(f'    infeasible also with {2 * args.intervals} intervals: '
+                      f'{counts["infeasible"] - len(disagree)} of {counts["infeasible"]}')
+            for line in disagree:
+                print('    not infeasible', line)
 
 
 if __name__ == '__main__':

@@ -298,3 +298,15 @@ def test_prepare_builds_what_a_solve_with_limits_needs():
     result = solve_coarse(paper_robot(), *DROP)                # limits, least violation
     assert result.status == 'infeasible'
     assert direct._solver.cache_info().misses == before.misses
+
+
+def test_counterweight_bounds_and_their_sensitivities():
+    start, goal, tf = PAPER_PATHS['path2'][:3]
+    capped = solve_coarse(replace(FREE, counterweight_max=1.0), start, goal, tf)
+    assert capped.status == 'success', capped.message
+    assert_allclose(capped.mc, 1.0)              # the paper's masses are all above 1 kg
+    assert np.all(-capped.mu[:, -1] < -1e-3)      # KKT at the upper bound: dJ/dmc < 0
+    zero = solve_coarse(replace(FREE, counterweight_max=0.0), start, goal, tf)
+    fixed = solve_coarse(FREE, start, goal, tf, mc_fixed=np.zeros(3))
+    assert zero.status == 'success' and np.all(zero.mc == 0.0)
+    assert_allclose(zero.objective, fixed.objective, rtol=1e-6)

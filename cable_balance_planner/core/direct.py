@@ -20,9 +20,18 @@ M_t X_ddot + N_t + G_t = -J^T tau (eq. 18) imposed implicitly at every node. Tra
 rather than Hermite-Simpson because its KKT conditions are a consistent discretisation of
 the co-state equations: the multiplier of the defect of interval k is, up to sign and
 scale, the co-state at the interval's midpoint, with no extra algebra and no oscillation;
-its O(h^2) error in J (about 0.2 % with 30 intervals on the paper's paths) is what a guess
-needs, and the indirect solver makes the result exact. The limits hold at the nodes:
-T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i and z >= min_height.
+its O(h^2) error in J (0.2-0.7 % with 30 intervals on the paper's paths, a few per cent
+on slow balanced moves whose J is small; it falls 4x per doubling of `intervals`) is what
+a guess needs, and the indirect solver makes the result exact. The limits hold at the
+nodes: T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i and
+z >= min_height. The motion always stays below the lowest anchor (by the workspace
+margin): the model holds below the pulleys only, while the paper's equations would let a
+cheaper motion pass above them.
+
+With limits, a task that does not converge within a few iterations goes to a
+least-violation (elastic, L1) solve of the same problem, which is always feasible: a
+violation left means 'infeasible', and its worst point is reported; no violation means
+its point is the constrained optimum (an exact penalty), which the original NLP polishes.
 
 Each NLP is built once per (number of cables, intervals, free or fixed time, tension rows
 or not, elastic or not) and cached; everything task-specific (start, goal, tf, the robot's
@@ -126,9 +135,13 @@ class CoarseSolution:
     objective : float
         J = integral tau^T tau dt (trapezoidal rule on the nodes), (N m)^2 s.
     psi_1, psi_2 : ndarray, shape (3, m)
-        Co-state estimates (eqs. 24-25, psi = dJ/dx), from the dynamics multipliers.
+        Co-state estimates (eqs. 24-25, psi = dJ/dx: the PMP co-states of `pmp.py`),
+        -J_scale times the multipliers of the X and X_dot defects, which sit at the
+        interval midpoints; averaged onto the nodes, extrapolated at the ends.
     mu : ndarray, shape (n, m)
-        Estimate of mu(t) = -integral_0^t dH/dmc (eq. 36); mu(tf) = -dJ/dmc.
+        Estimate of mu(t) = -integral_0^t dH/dmc (eq. 36, with the multipliers of active
+        tension limits: the augmented Hamiltonian), from the multipliers of the rows that
+        hold mc; mu(tf) = -dJ/dmc of the discrete problem (to IPOPT's tolerance).
     violation : Violation or None
         Worst violation of an infeasible result.
     iterations : int
@@ -641,6 +654,8 @@ def _mass_start(task, tf, mc_guess):
     if mc_guess is not None:
         mc = np.asarray(mc_guess, dtype=float).reshape(task.n)
         return np.clip(mc, *task.mc_bounds())
+    if task.robot.counterweight_max <= 0.0:
+        return np.zeros(task.n)      # every mass held at 0 (lsq_linear needs lo < hi)
     t = np.linspace(0.0, tf, 31)
     mc, _ = best_counterweights(task.model, *minimum_jerk(task.start, task.goal, tf, t), t,
                                 task.robot.counterweight_max)
