@@ -773,17 +773,17 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
         out.attempts, out.iterations = log['attempts'], log['iterations']
         return out
 
-    starts = [('guess', motion)]
+    starts = [('guess', lambda: motion)]
     z_low = max(task.z_min, 0.0) + 0.1
     top = min(task.start[2], task.goal[2])
     for fraction in (0.5, 1.0):
         depth = fraction * (top - z_low)
         if depth > 0.05:
             starts.append((f'lowered path ({depth:.2f} m)',
-                           _lowered_guess(task, tf, mc0, lay.m, depth)))
+                           lambda d=depth: _lowered_guess(task, tf, mc0, lay.m, d)))
     first = None
-    for name, start_motion in starts:
-        x0 = task.pack(lay, start_motion, mc0, tf)
+    for name, make_motion in starts:
+        x0 = task.pack(lay, make_motion(), mc0, tf)
         cap = min(max_iter, PROBE_ITERATIONS) if task.has_limits else max_iter
         run = attempt(name, key, x0, bounds, cap)
         if run.converged:
