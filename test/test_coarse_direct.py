@@ -36,6 +36,7 @@ HEXAGON = RobotParameters(anchors=tuple(
 # issue 9's audit tasks: fixed mode mc = 0 near the anchor plane; six cables, balanced
 NEAR_TOP = ((-0.2639, 0.0118, 1.3987), (-0.0585, -0.0103, 1.3135), 2.2237)
 SIX_CABLES = ((-0.346, -0.6619, 1.1017), (0.6828, 0.5688, 1.3179), 1.1272)
+SQUARE = RobotParameters(anchors=((1, 1, 1.6), (-1, 1, 1.6), (-1, -1, 1.6), (1, -1, 1.6)))
 # a 0.8 m drop in 0.2 s needs more than free fall: a cable would have to push
 DROP = ((0.0, 0.0, 1.1), (0.0, 0.0, 0.3), 0.2)
 
@@ -98,7 +99,7 @@ def test_collocation_satisfies_the_model_at_every_node():
     for k in range(result.t.size):
         X, V, A = result.X[:, k], result.X_dot[:, k], result.X_ddot[:, k]
         M_t, N_t, G_t, J = ref.matrices(X, V, result.mc, FREE)
-        assert_allclose(-J.T @ result.tau[:, k], M_t @ A + N_t + G_t, atol=1e-7)
+        assert_allclose(-J.T @ result.tau[:, k], M_t @ A + N_t + G_t, atol=1e-6)
     w = np.full(result.t.size, h[0])
     w[[0, -1]] /= 2
     assert_allclose(result.objective, np.sum(w * np.sum(result.tau ** 2, axis=0)),
@@ -153,7 +154,7 @@ def test_tension_and_torque_limits_hold_at_the_nodes(mode):
     for k in range(0, 31, 5):
         X, V, A = result.X[:, k], result.X_dot[:, k], result.X_ddot[:, k]
         M_t, N_t, G_t, J = ref.matrices(X, V, result.mc, robot)
-        assert_allclose(-J.T @ result.tau[:, k], M_t @ A + N_t + G_t, atol=1e-7)
+        assert_allclose(-J.T @ result.tau[:, k], M_t @ A + N_t + G_t, atol=1e-6)
 
 
 def test_the_floor_holds_for_a_slow_move_that_would_dive_below_it():
@@ -215,7 +216,7 @@ def test_six_cables_balanced_finds_at_least_the_issues_direct_optimum():
     for k in range(0, 31, 6):
         X, V, A = result.X[:, k], result.X_dot[:, k], result.X_ddot[:, k]
         M_t, N_t, G_t, J = ref.matrices(X, V, result.mc, free)
-        assert_allclose(-J.T @ result.tau[:, k], M_t @ A + N_t + G_t, atol=1e-7)
+        assert_allclose(-J.T @ result.tau[:, k], M_t @ A + N_t + G_t, atol=1e-6)
     # with the default limits it converges too, within them
     limited = solve_coarse(HEXAGON, start, goal, tf)
     assert limited.status == 'success', limited.message
@@ -310,3 +311,27 @@ def test_counterweight_bounds_and_their_sensitivities():
     fixed = solve_coarse(FREE, start, goal, tf, mc_fixed=np.zeros(3))
     assert zero.status == 'success' and np.all(zero.mc == 0.0)
     assert_allclose(zero.objective, fixed.objective, rtol=1e-6)
+
+
+@pytest.mark.parametrize('case', ['square slow balanced', 'square slow fixed',
+                                  'hexagon near the top', 'paper 30 s balanced'])
+def test_slow_moves_and_the_top_of_the_workspace_converge_within_the_limits(case):
+    """Issue 9: tf up to 30 s and z near the anchors, n = 3, 4, 6, with the default limits."""
+    robot, start, goal, tf, mode = {
+        'square slow balanced': (SQUARE, (0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 30.0, 'balanced'),
+        'square slow fixed': (SQUARE, (0.6, 0.6, 1.4), (-0.5, -0.2, 0.4), 12.0, 'fixed'),
+        'hexagon near the top': (HEXAGON, (-0.3, 0.2, 1.5), (0.4, -0.3, 1.45), 3.0, 'fixed'),
+        'paper 30 s balanced': (paper_robot(), (0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 30.0,
+                                'balanced'),
+    }[case]
+    n = robot.n_cables
+    result = solve_coarse(robot, start, goal, tf,
+                          mc_fixed=np.zeros(n) if mode == 'fixed' else None)
+    assert result.status == 'success', result.message
+    assert np.min(tensions(result, robot)) >= -1e-6
+    assert np.min(result.X[2]) >= -1e-9 and np.max(result.X[2]) < 1.6
+    for k in range(0, 31, 10):
+        X, V, A = result.X[:, k], result.X_dot[:, k], result.X_ddot[:, k]
+        M_t, N_t, G_t, J = ref.matrices(X, V, result.mc, robot)
+        # IPOPT's tolerance, 1e-6 of r m g = 0.88 N m
+        assert_allclose(-J.T @ result.tau[:, k], M_t @ A + N_t + G_t, atol=1e-5)

@@ -377,6 +377,7 @@ def _solver(key, tol):
     options = {'print_time': False, 'ipopt.sb': 'yes', 'ipopt.print_level': 0,
                'ipopt.max_iter': 100000, 'ipopt.tol': float(tol),
                'ipopt.acceptable_tol': max(10.0 * float(tol), 1e-6),
+               'ipopt.constr_viol_tol': float(tol), 'ipopt.honor_original_bounds': 'yes',
                'ipopt.mu_strategy': 'adaptive', 'iteration_callback': callback}
     return ca.nlpsol('coarse', 'ipopt', nlp, options), callback, threading.Lock()
 
