@@ -20,9 +20,18 @@ M_t X_ddot + N_t + G_t = -J^T tau (eq. 18) imposed implicitly at every node. Tra
 rather than Hermite-Simpson because its KKT conditions are a consistent discretisation of
 the co-state equations: the multiplier of the defect of interval k is, up to sign and
 scale, the co-state at the interval's midpoint, with no extra algebra and no oscillation;
-its O(h^2) error in J (about 0.2 % with 30 intervals on the paper's paths) is what a guess
-needs, and the indirect solver makes the result exact. The limits hold at the nodes:
-T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i and z >= min_height.
+its O(h^2) error in J (0.2-0.7 % with 30 intervals on the paper's paths, a few per cent
+on slow balanced moves whose J is small; it falls 4x per doubling of `intervals`) is what
+a guess needs, and the indirect solver makes the result exact. The limits hold at the
+nodes: T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i and
+z >= min_height. The motion always stays below the lowest anchor (by the workspace
+margin): the model holds below the pulleys only, while the paper's equations would let a
+cheaper motion pass above them.
+
+With limits, a task that does not converge within a few iterations goes to a
+least-violation (elastic, L1) solve of the same problem, which is always feasible: a
+violation left means 'infeasible', and its worst point is reported; no violation means
+its point is the constrained optimum (an exact penalty), which the original NLP polishes.
 
 Each NLP is built once per (number of cables, intervals, free or fixed time, tension rows
 or not, elastic or not) and cached; everything task-specific (start, goal, tf, the robot's
@@ -33,6 +42,7 @@ so that a solve costs only IPOPT's iterations.
 from dataclasses import dataclass, field
 from functools import lru_cache
 import math
+import threading
 import time
 
 import casadi as ca
@@ -56,6 +66,9 @@ MIN_TIME_REGULARISATION = 1e-4
 # Iterations of the first attempt of a task with limits before the least-violation solve
 # takes over.
 PROBE_ITERATIONS = 40
+# Iterations of the first minimum-time attempt (from the minimum-jerk motion) before the
+# check at a long motion time takes over.
+MINIMUM_TIME_PROBE_ITERATIONS = 120
 # IPOPT return statuses that mean "no feasible point was found".
 _INFEASIBLE = ('Infeasible_Problem_Detected',)
 _LIMIT_UNITS = {'min_tension': 'N', 'max_tension': 'N', 'max_torque': 'N m',
@@ -122,9 +135,13 @@ class CoarseSolution:
     objective : float
         J = integral tau^T tau dt (trapezoidal rule on the nodes), (N m)^2 s.
     psi_1, psi_2 : ndarray, shape (3, m)
-        Co-state estimates (eqs. 24-25, psi = dJ/dx), from the dynamics multipliers.
+        Co-state estimates (eqs. 24-25, psi = dJ/dx: the PMP co-states of `pmp.py`),
+        -J_scale times the multipliers of the X and X_dot defects, which sit at the
+        interval midpoints; averaged onto the nodes, extrapolated at the ends.
     mu : ndarray, shape (n, m)
-        Estimate of mu(t) = -integral_0^t dH/dmc (eq. 36); mu(tf) = -dJ/dmc.
+        Estimate of mu(t) = -integral_0^t dH/dmc (eq. 36, with the multipliers of active
+        tension limits: the augmented Hamiltonian), from the multipliers of the rows that
+        hold mc; mu(tf) = -dJ/dmc of the discrete problem (to IPOPT's tolerance).
     violation : Violation or None
         Worst violation of an infeasible result.
     iterations : int
@@ -308,14 +325,23 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
     return lay, {'x': x, 'p': p, 'f': f, 'g': g}, dg_dmc
 
 
-class _DeadlineCallback(ca.Callback):
-    """IPOPT iteration callback that stops the solve when ``self.deadline`` has passed."""
+class _StopCallback(ca.Callback):
+    """
+    IPOPT iteration callback: stops at ``self.deadline`` or after ``self.max_iter``.
+
+    Both are set per call, so that one cached solver serves every time limit and
+    iteration cap; ``self.reason`` says which one stopped the solve.
+    """
 
     def __init__(self, name, n_x, n_g, n_p):
         ca.Callback.__init__(self)
-        self.deadline = None
+        self.arm(None, None)
         self._sizes = {'x': n_x, 'f': 1, 'g': n_g, 'lam_x': n_x, 'lam_g': n_g, 'lam_p': n_p}
         self.construct(name, {})
+
+    def arm(self, deadline, max_iter):
+        """Set the deadline (perf_counter value or None) and iteration cap of a call."""
+        self.deadline, self.max_iter, self.count, self.reason = deadline, max_iter, 0, None
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -333,21 +359,46 @@ class _DeadlineCallback(ca.Callback):
         return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
 
     def eval(self, arg):  # noqa: A003 (the name CasADi calls)
-        late = self.deadline is not None and time.perf_counter() > self.deadline
-        return [1 if late else 0]
+        # called once per iteration, the first time at the starting point
+        self.count += 1
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            self.reason = 'time_limit'
+        elif self.max_iter is not None and self.count > self.max_iter:
+            self.reason = 'Maximum_Iterations_Exceeded'
+        return [1 if self.reason else 0]
 
 
 @lru_cache(maxsize=32)
-def _solver(key, max_iter, tol):
-    """IPOPT solver of structure `key` with these options, and its deadline callback."""
+def _solver(key, tol):
+    """IPOPT solver of structure `key` with tolerance `tol`, its callback and a lock."""
     lay, nlp, _ = _problem(*key)
-    callback = _DeadlineCallback(f'coarse_deadline_{abs(hash((key, max_iter, tol)))}',
-                                 lay.n_x, lay.n_g, nlp['p'].shape[0])
+    callback = _StopCallback(f'coarse_stop_{abs(hash((key, tol)))}', lay.n_x, lay.n_g,
+                             nlp['p'].shape[0])
     options = {'print_time': False, 'ipopt.sb': 'yes', 'ipopt.print_level': 0,
-               'ipopt.max_iter': int(max_iter), 'ipopt.tol': float(tol),
+               'ipopt.max_iter': 100000, 'ipopt.tol': float(tol),
                'ipopt.acceptable_tol': max(10.0 * float(tol), 1e-6),
+               'ipopt.constr_viol_tol': float(tol), 'ipopt.honor_original_bounds': 'yes',
                'ipopt.mu_strategy': 'adaptive', 'iteration_callback': callback}
-    return ca.nlpsol('coarse', 'ipopt', nlp, options), callback
+    return ca.nlpsol('coarse', 'ipopt', nlp, options), callback, threading.Lock()
+
+
+def prepare(n_cables, intervals=30, *, least_violation=True, minimum_time=False,
+            tension_rows=True, tol=1e-6):
+    """
+    Build the NLPs of `n_cables` cables ahead of the first solve (about 0.5-2 s each).
+
+    `solve_coarse` builds them on first use; a node may call this at start-up instead.
+    Which NLP a robot needs: `tension_rows` when min_tension or max_tension is finite (the
+    default robot), `least_violation` when any limit is, `minimum_time` for
+    `fastest_coarse_time`.
+    """
+    keys = [(n_cables, intervals, False, tension_rows, False)]
+    if least_violation:
+        keys.append((n_cables, intervals, False, False, True))
+    if minimum_time:
+        keys.append((n_cables, intervals, True, tension_rows, False))
+    for key in keys:
+        _solver(key, float(tol))
 
 
 # ---------------------------------------------------------------------------------------
@@ -548,17 +599,19 @@ def _run(task, key, x0, p, bounds, deadline, max_iter, tol):
     """Call IPOPT on structure `key` from x0; return a _Run."""
     if deadline is not None and time.perf_counter() >= deadline:
         return _Run(x0, np.zeros(_problem(*key)[0].n_g), math.nan, 'time_limit', 0)
-    solver, callback = _solver(key, int(max_iter), float(tol))
+    solver, callback, lock = _solver(key, float(tol))
     lbx, ubx, lbg, ubg = bounds
-    callback.deadline = deadline
-    try:
-        out = solver(x0=np.clip(x0, lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-    finally:
-        callback.deadline = None
-    stats = solver.stats()
+    with lock:                      # one IPOPT memory per cached solver: one call at a time
+        callback.arm(deadline, int(max_iter))
+        try:
+            out = solver(x0=np.clip(x0, lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        finally:
+            reason = callback.reason
+            callback.arm(None, None)
+        stats = solver.stats()
     status = stats['return_status']
     if status == 'User_Requested_Stop':
-        status = 'time_limit'
+        status = reason or status
     x = np.array(out['x']).ravel()
     if not np.all(np.isfinite(x)):
         status = 'not_finite'
@@ -602,6 +655,8 @@ def _mass_start(task, tf, mc_guess):
     if mc_guess is not None:
         mc = np.asarray(mc_guess, dtype=float).reshape(task.n)
         return np.clip(mc, *task.mc_bounds())
+    if task.robot.counterweight_max <= 0.0:
+        return np.zeros(task.n)      # every mass held at 0 (lsq_linear needs lo < hi)
     t = np.linspace(0.0, tf, 31)
     mc, _ = best_counterweights(task.model, *minimum_jerk(task.start, task.goal, tf, t), t,
                                 task.robot.counterweight_max)
@@ -719,17 +774,17 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
         out.attempts, out.iterations = log['attempts'], log['iterations']
         return out
 
-    starts = [('guess', motion)]
+    starts = [('guess', lambda: motion)]
     z_low = max(task.z_min, 0.0) + 0.1
     top = min(task.start[2], task.goal[2])
     for fraction in (0.5, 1.0):
         depth = fraction * (top - z_low)
         if depth > 0.05:
             starts.append((f'lowered path ({depth:.2f} m)',
-                           _lowered_guess(task, tf, mc0, lay.m, depth)))
+                           lambda d=depth: _lowered_guess(task, tf, mc0, lay.m, d)))
     first = None
-    for name, start_motion in starts:
-        x0 = task.pack(lay, start_motion, mc0, tf)
+    for name, make_motion in starts:
+        x0 = task.pack(lay, make_motion(), mc0, tf)
         cap = min(max_iter, PROBE_ITERATIONS) if task.has_limits else max_iter
         run = attempt(name, key, x0, bounds, cap)
         if run.converged:
@@ -847,20 +902,25 @@ def solve_coarse_multistart(robot, start, goal, final_time, *, starts=3, time_li
     return out
 
 
-def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_iter=500,
+def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_iter=300,
                         tol=1e-6, time_limit=None, final_time_guess=None, check=True):
     """
     Coarse fastest feasible motion time: a minimum-time NLP with the robot's limits.
 
     The same collocation, constraints and limits as `solve_coarse`, with tf a decision
-    variable; the objective is tf (1 + 1e-4 J / (tf (r m g)^2)), the small second term
-    making the torques unique. The result is then checked with `solve_coarse` at
-    tf (1 + 1e-3).
+    variable; the objective is tf (1 + 1e-4 J / (r m g)^2), the small second term making
+    the torques unique. Only a finite min_tension or max_torque bounds the motion time
+    (without them cables may push or pull without bound); else the status is 'unbounded'.
+    If the NLP does not converge from the minimum-jerk motion within 120 iterations (a
+    feasible task takes 20-70), `solve_coarse` at a long
+    motion time (10 times the guess, at least 10 s) either shows that no motion time
+    keeps the limits ('infeasible') or gives a feasible start for a second attempt. The
+    result is then checked with `solve_coarse` at tf (1 + 1e-3).
 
     Parameters
     ----------
     robot : RobotParameters
-        The robot; at least one of its limits must be finite.
+        The robot and its limits.
     start, goal : array_like, shape (3,)
         Rest positions, m.
     mc_fixed : array_like, shape (n,), optional
@@ -868,13 +928,13 @@ def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_
     intervals : int
         Collocation intervals.
     max_iter : int
-        IPOPT iterations.
+        IPOPT iterations per attempt.
     tol : float
         IPOPT tolerance.
     time_limit : float, optional
         Wall-clock seconds for the whole call.
     final_time_guess : float, optional
-        Start value of tf (default from the distance: 2 sqrt(d / (0.5 g)) + 0.2 s).
+        Start value of tf (default from the distance d: 2 sqrt(2 d / g) + 0.2 s).
     check : bool
         Confirm the result by `solve_coarse` at 1.001 tf (its result is ``solution``).
 
@@ -886,45 +946,62 @@ def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_
     t_start = time.perf_counter()
     task = _Task(robot, start, goal, mc_fixed, intervals, True)
     deadline = None if time_limit is None else t_start + float(time_limit)
+    log = {'iterations': 0}
 
-    def done(status, message, tf=math.nan, solution=None, iterations=0):
-        return FastestTime(status, message, tf, solution, iterations,
+    def done(status, message, tf=math.nan, solution=None):
+        return FastestTime(status, message, tf, solution, log['iterations'],
                            (time.perf_counter() - t_start) * 1e3)
 
-    if not task.has_limits:
-        return done('unbounded', 'no limit is finite: every motion time is feasible')
+    def remaining():
+        return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
+
+    if not (math.isfinite(task.t_min) or np.any(np.isfinite(task.tau_max))):
+        return done('unbounded', 'neither min_tension nor max_torque is finite: the motion '
+                    'time is not bounded below')
     distance = float(np.linalg.norm(task.goal - task.start))
     tf_ref = float(final_time_guess) if final_time_guess else (
-        2.0 * math.sqrt(distance / (0.5 * robot.gravity)) + 0.2)
+        2.0 * math.sqrt(2.0 * distance / robot.gravity) + 0.2)
     key = task.key(free_time=True)
     lay = _problem(*key)[0]
+
+    def minimum_time(guess, mc, tf_guess, iterations):
+        x0 = task.pack(lay, guess, mc, tf_guess, tf_guess)
+        p = np.concatenate([task.theta, [tf_guess]])
+        run = _run(task, key, x0, p, task.bounds(lay), deadline, iterations, tol)
+        log['iterations'] += run.iterations
+        return run, tf_guess
+
     mc0 = _mass_start(task, tf_ref, None)
-    guess = _minimum_jerk_guess(task, tf_ref, mc0, lay.m)
-    x0 = task.pack(lay, guess, mc0, tf_ref, tf_ref)
-    p = np.concatenate([task.theta, [tf_ref]])
-    run = _run(task, key, x0, p, task.bounds(lay), deadline, max_iter, tol)
+    run, tf_ref = minimum_time(_minimum_jerk_guess(task, tf_ref, mc0, lay.m), mc0, tf_ref,
+                               min(max_iter, MINIMUM_TIME_PROBE_ITERATIONS))
+    if not run.converged and run.status != 'time_limit':
+        tf_long = max(10.0 * tf_ref, 10.0)
+        slow = solve_coarse(robot, start, goal, tf_long, mc_fixed=mc_fixed,
+                            intervals=intervals, tol=tol, time_limit=remaining())
+        log['iterations'] += slow.iterations
+        if slow.status == 'infeasible':
+            return done('infeasible', f'no motion time keeps the limits: even in '
+                        f'{tf_long:g} s {slow.message}', solution=slow)
+        if slow.success:
+            run, tf_ref = minimum_time((slow.t, slow.X, slow.X_dot, slow.X_ddot, slow.tau),
+                                       slow.mc, tf_long, max_iter)
     if not run.converged:
-        status = 'infeasible' if run.status in _INFEASIBLE else 'failed'
-        return done(status, f'the minimum-time NLP did not converge ({run.status})',
-                    iterations=run.iterations)
+        reason = 'time limit' if run.status == 'time_limit' else run.status
+        return done('failed', f'the minimum-time NLP did not converge ({reason})')
     tf = float(run.x[lay.i_tf] * tf_ref)
-    if run.x[lay.i_tf] <= 1.01e-3:
-        return done('unbounded', f'the motion time shrank to the lower bound {tf:.3g} s: '
-                    'the limits do not bound it', iterations=run.iterations)
     if not check:
-        return done('success', 'converged', tf, None, run.iterations)
+        return done('success', 'converged', tf)
     X, V, A, tau, mc = task.unpack(lay, run.x, tf)
     t = np.linspace(0.0, tf, lay.m)
-    tf_check = tf * 1.001
-    remaining = None if deadline is None else deadline - time.perf_counter()
-    solution = solve_coarse(robot, start, goal, tf_check, mc_fixed=mc_fixed,
-                            intervals=intervals, guess=(t * 1.001, X, V / 1.001,
-                                                        A / 1.001 ** 2, tau),
+    factor = 1.001
+    solution = solve_coarse(robot, start, goal, tf * factor, mc_fixed=mc_fixed,
+                            intervals=intervals, tol=tol,
+                            guess=(t * factor, X, V / factor, A / factor ** 2, tau),
                             mc_guess=None if mc_fixed is not None else mc,
-                            time_limit=remaining)
-    iterations = run.iterations + solution.iterations
+                            time_limit=remaining())
+    log['iterations'] += solution.iterations
     if not solution.success:
         return done('failed', f'the minimum-time solution {tf:.4g} s did not check: '
-                    f'solve_coarse at {tf_check:.4g} s gave {solution.status} '
-                    f'({solution.message})', tf, solution, iterations)
-    return done('success', 'converged', tf, solution, iterations)
+                    f'solve_coarse at {tf * factor:.4g} s gave {solution.status} '
+                    f'({solution.message})', tf, solution)
+    return done('success', 'converged', tf, solution)
