@@ -24,7 +24,8 @@ import casadi as ca
 
 _LOG = logging.getLogger(__name__)
 # -O2 costs ~5 s of compilation once per cache entry and runs ~25 % faster than -O1.
-_CFLAGS = ('-O2', '-shared', '-fPIC')
+_CFLAGS = ('-O2',)
+_LINK_FLAGS = ('-shared', '-fPIC')
 
 
 def cache_dir():
@@ -40,16 +41,25 @@ def jit_enabled():
     return os.environ.get('CABLE_BALANCE_PLANNER_JIT', '1') != '0'
 
 
-def compile_functions(functions, name):
+def compile_functions(functions, name, cflags=_CFLAGS, *, names=None, key_files=None):
     """
     Return `functions` compiled to C, or unchanged when that is not possible.
 
     Parameters
     ----------
-    functions : list of casadi.Function
-        Functions with distinct names.
+    functions : list of casadi.Function, or a callable returning one
+        Functions with distinct names. A callable is called only when the library must be
+        built (or cannot be used): with `names` and `key_files`, a cached library is
+        loaded without building the expressions at all.
     name : str
         Prefix of the generated file names.
+    cflags : tuple of str
+        Optimisation flags (``-shared -fPIC`` are added).
+    names : list of str, optional
+        The functions' names (needed with a callable).
+    key_files : list of str, optional
+        Source files whose text, with CasADi's version, the compiler and the flags, keys
+        the cache (needed with a callable); default: the generated C code.
 
     Returns
     -------
@@ -57,31 +67,47 @@ def compile_functions(functions, name):
         Function name -> casadi.Function (compiled or the original).
 
     """
-    originals = {f.name(): f for f in functions}
+    build = functions if callable(functions) else (lambda: functions)
     if not jit_enabled():
-        return originals
+        return {f.name(): f for f in build()}
     compiler = os.environ.get('CC') or shutil.which('cc') or shutil.which('gcc')
     if not compiler:
         _LOG.warning('no C compiler found; evaluating the model in CasADi (slower)')
-        return originals
-    generator = ca.CodeGenerator(name, {'with_header': False})
-    for f in functions:
-        generator.add(f)
-    source = generator.dump()
-    key = hashlib.sha256('\n'.join([source, ca.__version__, compiler, *_CFLAGS])
+        return {f.name(): f for f in build()}
+    cflags = tuple(cflags) + tuple(f for f in _LINK_FLAGS if f not in cflags)
+    built, source = None, None
+    if key_files:
+        texts = [name]
+        for path in key_files:
+            with open(path) as stream:
+                texts.append(stream.read())
+    else:
+        built = build()
+        source = _source(built, name)
+        texts = [source]
+    key = hashlib.sha256('\n'.join([*texts, ca.__version__, compiler, *cflags])
                          .encode()).hexdigest()[:16]
     library = os.path.join(cache_dir(), f'{name}_{key}.so')
     try:
         if not os.path.exists(library):
-            _build(compiler, source, library)
-        return {f.name(): ca.external(f.name(), library) for f in functions}
+            built = built or build()
+            _build(compiler, source or _source(built, name), library, cflags)
+        return {f: ca.external(f, library) for f in (names or [f.name() for f in built])}
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         _LOG.warning('compiling the model failed (%s); evaluating it in CasADi (slower)',
                      str(error).strip().splitlines()[-1] if str(error).strip() else error)
-        return originals
+        return {f.name(): f for f in (built or build())}
 
 
-def _build(compiler, source, library):
+def _source(functions, name):
+    """Return the generated C code of `functions`."""
+    generator = ca.CodeGenerator(name, {'with_header': False})
+    for f in functions:
+        generator.add(f)
+    return generator.dump()
+
+
+def _build(compiler, source, library, cflags):
     """Compile `source` into `library` atomically (safe against concurrent builders)."""
     os.makedirs(os.path.dirname(library), exist_ok=True)
     _LOG.info('compiling the model to %s (once per number of cables; this takes 5-20 s)',
@@ -91,6 +117,6 @@ def _build(compiler, source, library):
         with open(c_file, 'w') as stream:
             stream.write(source)
         tmp_library = os.path.join(tmp, 'model.so')
-        subprocess.run([compiler, *_CFLAGS, '-o', tmp_library, c_file], check=True,
+        subprocess.run([compiler, *cflags, '-o', tmp_library, c_file], check=True,
                        capture_output=True, timeout=600)
         os.replace(tmp_library, library)
