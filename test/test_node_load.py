@@ -203,7 +203,8 @@ def test_memory_stays_flat_over_300_requests_and_compilation_is_announced(contex
                            name='cbp_memory_client')
     try:
         assert client.wait_ready(), node.output()
-        assert node.wait_for_output('ready'), node.output()
+        # (several models, each compiled once: up to a minute or more on a loaded machine)
+        assert node.wait_for_output('ready', 300.0), node.output()
         output = node.output()
         assert 'compiling the model to ' in output
         assert output.index('compiling the model to ') < output.index('ready')
