@@ -9,10 +9,10 @@ import numpy as np
 from .bvp import active_set, budget_message, SolverOptions
 from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                            solve_with_limits)
-from .direct import fastest_coarse_time, solve_coarse
+from .direct import fastest_coarse_time, prepare, solve_coarse
 from .guess import coarse_guess, minimum_jerk
 from .limit_check import check_limits, dense_times, violation_message
-from .limits import ConstrainedSystem
+from .limits import ConstrainedSystem, limit_kinds
 from .model import RobotModel
 from .pmp import CanonicalSystem, N_CORE
 from .result import minimum_tensions, objective, PlanResult
@@ -22,6 +22,11 @@ MODES = ('balanced', 'fixed')
 # Share of the time budget the fast path (the unconstrained indirect solve from the
 # minimum-jerk guess) may use before the globalisation takes over.
 FAST_PATH_SHARE = 0.5
+# ... and for tasks where the minimum-jerk guess is known to be poor: slow motions (s) and
+# ends near the anchor plane (within NEAR_ANCHOR_PLANE m), whose optima dive far from it.
+HARD_FAST_PATH_SHARE = 0.2
+SLOW_MOTION_TIME = 5.0
+NEAR_ANCHOR_PLANE = 0.2
 # The barrier continuation starts from the unconstrained optimum when its worst violation
 # is at most this fraction of the limit's scale (m g for tensions, the limit for torques,
 # 1 m for the floor), with at most BARRIER_SHARE of the time left; beyond, the coarse
@@ -154,6 +159,19 @@ def load_models(robot):
     return system, model
 
 
+def prepare_coarse(robot, minimum_time=False):
+    """
+    Build the coarse direct solver's NLPs for `robot` once per process; return the seconds.
+
+    The time is not charged to a plan's budget (the caller extends its deadline by it).
+    """
+    t0 = time.perf_counter()
+    finite = limit_kinds(robot)
+    prepare(robot.n_cables, least_violation=robot.has_limits, minimum_time=minimum_time,
+            tension_rows=finite[0] or finite[1])
+    return time.perf_counter() - t0
+
+
 def make_options(solver_options):
     """Return SolverOptions from keyword options; unknown names are a ValueError."""
     unknown = set(solver_options) - set(SolverOptions.__dataclass_fields__)
@@ -253,6 +271,7 @@ def check_optimality(result, system, model, mc, options, deadline):
         if not passed:
             best = _better(best, _rebalance(fixed, system, model, options, deadline))
     if time.perf_counter() < deadline:
+        deadline += prepare_coarse(robot)
         coarse = solve_coarse(robot, start, goal, tf, mc_fixed=mc, limits=robot.has_limits,
                               time_limit=deadline - time.perf_counter())
         passed = (None if not coarse.success
@@ -322,7 +341,11 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
         # counterweight_max 0: balanced mode with every mass held at its (only) value
         mc = np.zeros(robot.n_cables)
     budget = deadline - time.perf_counter()
-    fast_deadline = time.perf_counter() + FAST_PATH_SHARE * budget
+    z_top = float(np.min(robot.P[:, 2]))
+    hard = (final_time > SLOW_MOTION_TIME
+            or max(start[2], goal[2]) > z_top - NEAR_ANCHOR_PLANE)
+    share = HARD_FAST_PATH_SHARE if hard else FAST_PATH_SHARE
+    fast_deadline = time.perf_counter() + share * budget
     bvp = solve_balancing(system, model, start, goal, final_time, options, mc_fixed=mc,
                           mc_max=mc_max, deadline=min(deadline, fast_deadline))
     result = _result(bvp, system, model, start, goal, final_time, mode)
@@ -400,8 +423,10 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     if remaining <= 0.0:
         return None
     if coarse is None:
+        deadline += prepare_coarse(robot)
         coarse = solve_coarse(robot, start, goal, final_time, mc_fixed=mc,
-                              limits=robot.has_limits, time_limit=remaining)
+                              limits=robot.has_limits,
+                              time_limit=deadline - time.perf_counter())
     if coarse.status == 'infeasible':
         return _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline)
     if not coarse.success:
@@ -429,6 +454,7 @@ def _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline):
                         mode=mode, start=start, goal=goal, final_time=final_time,
                         robot=robot, counterweights=None)
     if time.perf_counter() < deadline:
+        deadline += prepare_coarse(robot, minimum_time=True)
         fastest = fastest_coarse_time(robot, start, goal, mc_fixed=mc,
                                       time_limit=deadline - time.perf_counter())
         if fastest.status == 'success':
