@@ -48,8 +48,12 @@ def solve(path, plan):
 
     """
     task = (path['start'], path['goal'], path['final_time'])
-    unbalanced = plan(*task, mode='fixed', compare=False)
-    balanced = plan(*task, mode='balanced', compare=False)
+    from cable_balance_planner import paper_robot
+
+    # the paper's problem: no tension, torque or floor limit
+    PAPER_PROBLEM = paper_robot().without_limits()  # noqa: N806
+    unbalanced = plan(*task, mode='fixed', compare=False, robot=PAPER_PROBLEM)
+    balanced = plan(*task, mode='balanced', compare=False, robot=PAPER_PROBLEM)
     for result in (unbalanced, balanced):
         if not result.success:
             raise RuntimeError(f'{result.mode} plan of {task} failed ({result.status}): '

@@ -20,18 +20,22 @@ import pytest
 from scipy.optimize import minimize
 
 PATH1 = ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0)
+# Accuracy, not speed, is tested here (speed: benchmarks/bench_limits.py): a budget that a
+# loaded machine cannot exhaust.
+BUDGET = 30.0
 UNLIMITED = RobotParameters().without_limits()
 
 
 @pytest.fixture(scope='module')
 def path1_unconstrained():
-    return plan(*PATH1, mode='fixed', robot=UNLIMITED, compare=False)
+    return plan(*PATH1, mode='fixed', robot=UNLIMITED, compare=False, time_budget=BUDGET)
 
 
 @pytest.fixture(scope='module')
 def path1_min_tension_5():
     robot = RobotParameters(min_tension=5.0)
-    return {mode: plan(*PATH1, mode=mode, robot=robot) for mode in ('fixed', 'balanced')}
+    return {mode: plan(*PATH1, mode=mode, robot=robot, time_budget=BUDGET)
+            for mode in ('fixed', 'balanced')}
 
 
 def dense(result, points=4001):
@@ -50,8 +54,8 @@ def generalized_force(robot, tr, mc):
 
 def test_no_active_limit_gives_exactly_the_unconstrained_optimum():
     """Balanced Path 1 keeps T >= 0 and z >= 0 by itself: the same plan as without limits."""
-    limited = plan(*PATH1, compare=False)
-    free = plan(*PATH1, robot=UNLIMITED, compare=False)
+    limited = plan(*PATH1, compare=False, time_budget=BUDGET)
+    free = plan(*PATH1, robot=UNLIMITED, compare=False, time_budget=BUDGET)
     assert limited.success and not limited.constrained and limited.limits_feasible
     assert limited.objective == pytest.approx(free.objective, rel=1e-6)
     assert_allclose(limited.counterweights, free.counterweights, atol=1e-9)
@@ -61,7 +65,7 @@ def test_no_active_limit_gives_exactly_the_unconstrained_optimum():
 def test_unbalanced_path1_keeps_every_cable_taut(path1_unconstrained):
     """Unbalanced, cable 2 would push at t = 0; with T_min = 0 no cable pushes."""
     assert np.min(path1_unconstrained.min_tension) < -0.05
-    result = plan(*PATH1, mode='fixed')
+    result = plan(*PATH1, mode='fixed', time_budget=BUDGET)
     assert result.success and result.limits_feasible and result.constrained
     assert np.min(dense(result).T) >= -1e-6
     # the constrained optimum costs (a little) more
@@ -78,7 +82,7 @@ def test_min_tension_5_holds_densely_and_costs_more(path1_min_tension_5, path1_u
     assert np.min(tr.T) >= 5.0 - 1e-6
     assert result.limits_feasible and result.constrained
     reference = path1_unconstrained if mode == 'fixed' else plan(
-        *PATH1, robot=UNLIMITED, compare=False)
+        *PATH1, robot=UNLIMITED, compare=False, time_budget=BUDGET)
     assert result.objective > reference.objective
     active = [a for a in result.active_limits if a['limit'] == 'min_tension']
     assert active and all(a['cable'] == 2 for a in active)
@@ -91,7 +95,7 @@ def test_min_tension_5_holds_densely_and_costs_more(path1_min_tension_5, path1_u
 def test_binding_torque_limit(path1_unconstrained):
     peak = float(np.max(np.abs(dense(path1_unconstrained).tau)))
     robot = RobotParameters(max_torque=0.9 * peak, min_tension=-math.inf)
-    result = plan(*PATH1, mode='fixed', robot=robot, compare=False)
+    result = plan(*PATH1, mode='fixed', robot=robot, compare=False, time_budget=BUDGET)
     assert result.success, result.message
     assert np.max(np.abs(dense(result).tau)) <= 0.9 * peak + 1e-6
     assert result.objective > path1_unconstrained.objective
@@ -131,7 +135,8 @@ def test_constrained_jacobians_match_finite_differences(n_cables):
         robot = RobotParameters(anchors=((-1, -1, 1.6), (1, -1, 1.6), (1, 1, 1.6), (-1, 1, 1.6)),
                                 min_tension=2.0, max_torque=1.5, min_height=0.2)
     base = plan((0.3, -0.2, 1.0), (-0.2, 0.3, 0.6), 1.0, mode='fixed',
-                counterweights=[0.5] * n_cables, robot=robot.without_limits(), compare=False)
+                counterweights=[0.5] * n_cables, robot=robot.without_limits(), compare=False,
+                time_budget=BUDGET)
     system = ConstrainedSystem(robot, 1e-2, 1e-3)
     y = base.state(np.linspace(0.0, 1.0, 5))
     mc = np.full(n_cables, 0.5)
@@ -153,7 +158,7 @@ def test_sensitivity_with_active_limits_is_the_derivative_of_resolved_objectives
     """Fixed mode with T_min = 5 N active: -mu(tf) = dJ/dmc, against re-solves at mc +- h."""
     robot = RobotParameters(min_tension=5.0)
     mc = np.array([0.6, 0.2, 1.5])
-    options = {'compare': False, 'tol': 1e-6, 'time_budget': 20.0}
+    options = {'compare': False, 'tol': 1e-6, 'time_budget': BUDGET}
     base = plan(*PATH1, mode='fixed', counterweights=mc, robot=robot, **options)
     assert base.success and base.constrained
     h = 1e-3
@@ -175,7 +180,7 @@ def test_balanced_with_active_limits_is_stationary_in_the_free_masses(path1_min_
 
 
 def test_counterweight_max_zero_holds_every_mass_at_zero():
-    result = plan(*PATH1, robot=RobotParameters(counterweight_max=0.0))
+    result = plan(*PATH1, robot=RobotParameters(counterweight_max=0.0), time_budget=BUDGET)
     assert result.success and result.mode == 'balanced'
     assert result.counterweights.tolist() == [0.0, 0.0, 0.0]
     assert result.active_bounds == [0, 1, 2]
@@ -184,7 +189,7 @@ def test_counterweight_max_zero_holds_every_mass_at_zero():
 
 def test_masses_are_exactly_within_their_bounds():
     robot = RobotParameters(counterweight_max=1.0)
-    result = plan(*PATH1, robot=robot)
+    result = plan(*PATH1, robot=robot, time_budget=BUDGET)
     assert result.success
     assert np.all(result.counterweights >= 0.0) and np.all(result.counterweights <= 1.0)
     assert 1.0 in result.counterweights.tolist()
@@ -207,7 +212,7 @@ def test_solve_time_is_the_whole_call_and_the_budget_covers_the_comparison():
 def test_floor_holds_on_a_slow_move_that_would_dive():
     """A slow move whose unconstrained optimum dives below z = 0 stays above the floor."""
     start, goal, tf = (-0.272, 0.214, 0.157), (-0.087, 0.062, 0.315), 5.174
-    free = plan(start, goal, tf, mode='fixed', robot=UNLIMITED, compare=False)
+    free = plan(start, goal, tf, mode='fixed', robot=UNLIMITED, compare=False, time_budget=BUDGET)
     assert free.success and np.min(dense(free).X[2]) < -0.05
     # a pure state constraint of order two: its barrier needs a fine mesh (seconds)
     result = plan(start, goal, tf, mode='fixed', compare=False, time_budget=30.0)
