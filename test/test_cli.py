@@ -143,7 +143,7 @@ BAD_CONFIGS = [
     ('cable_balance_planner:\n  ros__parameters:\n    robot: {mass: heavy}',
      "robot.mass must be a number, got 'heavy'"),
     ('cable_balance_planner:\n  ros__parameters:\n    robot: {masss: 3.0}',
-     'unknown parameter(s): robot.masss'),
+     'unknown parameter robot.masss (did you mean robot.mass?)'),
     ('cable_balance_planner:\n  ros__parameters:\n    robot: {anchors: [0.0, 1.0]}',
      'robot.anchors must hold 3 n numbers (x, y, z of each anchor, n >= 3), got 2'),
     ('cable_balance_planner:\n  ros__parameters:\n'

@@ -3,26 +3,49 @@ The one place where `config/robot.yaml` becomes RobotParameters and SolverOption
 
 The file is a ROS 2 parameters file::
 
-    cable_balance_planner:
+    cable_balance_planner:        # or /cable_balance_planner: or /**: (any node)
       ros__parameters:
         robot: {side_length: 2.0, anchor_height: 1.5, mass: 3.0, ...}
-        solver: {tol: 1e-4, time_budget: 2.0, ...}
+        solver: {tol: 1.0e-4, time_budget: 2.0, ...}
         mode: balanced
         ...
 
 Nested keys are flattened with dots, as ROS 2 does (``robot.mass``). The node declares the
 same names as ROS parameters and calls `robot_from_params` / `options_from_params` on them.
+
+The offline planner (`load_config`), the node (its ``--params-file``, checked before
+``rclpy.init`` by ``ros.params.check_command_line``) and the replay of a recording
+(`config_from_yaml_text` of the parameters the bag recorded, written by `params_to_yaml`)
+read a file the same way:
+
+- the sections that apply are those whose header names the node as ROS 2 matches it:
+  ``cable_balance_planner``, ``/cable_balance_planner``, ``/**``, ``/*``,
+  ``/**/cable_balance_planner``; other nodes' sections are ignored; later sections
+  override earlier ones, key by key (as rclpy does);
+- an unknown name is an error with the closest known name as a suggestion;
+- an integer is accepted where a float is expected (``mass: 3``), and ``1e-4`` is a float
+  (as in YAML 1.2 and in rcl's parser);
+- an array mixing integers and floats is refused (rcl refuses it: write ``1.0``, not ``1``).
 """
 
 from dataclasses import dataclass
+import difflib
 import math
+import re
 
 import numpy as np
+import yaml
 
 from .bvp import SolverOptions
 from .robot import RobotParameters, triangle_anchors
 
 NODE_NAME = 'cable_balance_planner'
+# Name of the MCAP Metadata record in which the node's recording holds the parameters it ran
+# with (one key, PARAMETERS_KEY: a parameters file written by `params_to_yaml`).
+PARAMETERS_METADATA = 'cable_balance_planner.parameters'
+PARAMETERS_KEY = 'yaml'
+# Parameters that every rclpy node declares: accepted in a file, not used by the planner.
+ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
 # Robot parameters: name -> (RobotParameters field, default, description).
 ROBOT_PARAMETERS = {
@@ -147,11 +170,25 @@ def options_from_params(params):
 
 def config_from_params(params):
     """Check flat parameters and build the PlannerConfig; unknown names are an error."""
-    unknown = sorted(set(params) - set(ALL_PARAMETERS))
+    unknown = [k for k in params if k not in ALL_PARAMETERS and k not in ROS_PARAMETERS]
     if unknown:
-        raise ValueError(f'unknown parameter(s): {", ".join(unknown)}')
+        raise ValueError(unknown_parameters(unknown))
     task = {k: params.get(k, d) for k, (d, _) in TASK_PARAMETERS.items()}
     return PlannerConfig(robot_from_params(params), options_from_params(params), task)
+
+
+def unknown_parameters(names):
+    """
+    Return the message for unknown parameter names, with the closest known name of each.
+
+    ``unknown parameter robot.side_lenght (did you mean robot.side_length?)``
+    """
+    known = list(ALL_PARAMETERS) + list(ROS_PARAMETERS)
+    parts = []
+    for name in names:
+        close = difflib.get_close_matches(name, known, n=1, cutoff=0.8)
+        parts.append(f'{name} (did you mean {close[0]}?)' if close else name)
+    return f'unknown parameter{"s" if len(parts) > 1 else ""} {", ".join(parts)}'
 
 
 def load_config(path):
@@ -162,29 +199,136 @@ def load_config(path):
     ------
     ValueError
         If the file cannot be read, is not YAML of the expected form, or holds an invalid
-        or unknown parameter; the message names the file and the problem.
+        or unknown parameter; the message names the file and the problem, in one line.
 
     """
-    import yaml
+    return config_from_params_checked(read_params_file(path), path)
 
+
+def read_params_file(path, node=f'/{NODE_NAME}'):
+    """
+    Return the flat parameters that a ROS 2 parameters file gives node `node`.
+
+    Only the form is checked here (readable YAML, a section for the node, arrays of one
+    type); `config_from_params_checked` checks the values.
+
+    Raises
+    ------
+    ValueError
+        ``cannot read config PATH: REASON``, ``config PATH is not valid YAML: ...`` or
+        ``config PATH must hold ...``.
+
+    """
     try:
-        with open(path) as stream:
-            document = yaml.safe_load(stream)
+        with open(path, encoding='utf-8') as stream:
+            text = stream.read()
     except OSError as error:
         raise ValueError(f'cannot read config {path}: {error.strerror}') from None
+    except UnicodeDecodeError:
+        raise ValueError(f'config {path} is not valid YAML: not UTF-8 text') from None
+    return params_from_yaml_text(text, path, node)
+
+
+def params_from_yaml_text(text, name='parameters', node=f'/{NODE_NAME}'):
+    """
+    Return the flat parameters that the parameters-file text `text` gives node `node`.
+
+    Parameters
+    ----------
+    text : str
+        A ROS 2 parameters file.
+    name : str
+        What the messages call the text (a file name).
+    node : str
+        Fully qualified node name, to match the section headers.
+
+    """
+    try:
+        document = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as error:
-        raise ValueError(f'config {path} is not valid YAML: {_one_line(error)}') from None
+        raise ValueError(f'config {name} is not valid YAML: {_yaml_error(error)}') from None
+    sections = list(_sections(document, node)) if isinstance(document, dict) else []
+    if not sections or not all(isinstance(p, dict) for p in sections):
+        raise ValueError(f"config {name} must hold '{NODE_NAME}: ros__parameters: ...' "
+                         f"(or the header '/{NODE_NAME}:' or '/**:')")
+    params = {}
+    for section in sections:
+        params.update(flatten(section))
+    for key, value in params.items():
+        _check_array(key, value)
+    return params
+
+
+def config_from_params_checked(params, name='parameters'):
+    """Return `config_from_params` of `params`; a ValueError names the source `name`."""
     try:
-        params = document[NODE_NAME]['ros__parameters']
-        if not isinstance(params, dict):
-            raise TypeError
-    except (TypeError, KeyError):
-        raise ValueError(f"config {path} must hold '{NODE_NAME}: ros__parameters: ...'") \
-            from None
-    try:
-        return config_from_params(flatten(params))
+        return config_from_params(params)
     except ValueError as error:
-        raise ValueError(f'config {path}: {error}') from None
+        raise ValueError(f'config {name}: {error}') from None
+
+
+def config_from_yaml_text(text, name='parameters'):
+    """
+    Return the PlannerConfig of parameters-file text (e.g. recorded by `params_to_yaml`).
+
+    Raises
+    ------
+    ValueError
+        As `load_config`, the source called `name`.
+
+    """
+    return config_from_params_checked(params_from_yaml_text(text, name), name)
+
+
+def params_to_yaml(params, header=NODE_NAME):
+    """
+    Return a ROS 2 parameters file that sets the flat parameters `params`.
+
+    The text reads back with `config_from_yaml_text` (and ``--params-file``) to the same
+    values: floats are written so that they read back exactly, a float parameter given as
+    an integer is written as a float, arrays (lists, tuples, ``array.array``, numpy) as
+    lists. Empty arrays are left out: a ROS 2 parameters file cannot hold one, and every
+    array parameter whose default is empty takes it when absent.
+
+    Parameters
+    ----------
+    params : dict
+        Name (``robot.mass``) -> value, e.g. the node's current parameters.
+    header : str
+        The node section's header.
+
+    Returns
+    -------
+    str
+
+    """
+    nested = {}
+    for name, value in params.items():
+        value = _plain(value, ALL_PARAMETERS.get(name, (None,))[0])
+        if isinstance(value, list) and not value:
+            continue
+        node = nested
+        *parents, leaf = name.split('.')
+        for parent in parents:
+            node = node.setdefault(parent, {})
+        node[leaf] = value
+    return yaml.safe_dump({header: {'ros__parameters': nested}}, sort_keys=False,
+                          default_flow_style=None, width=100)
+
+
+def differences(a, b):
+    """
+    Return the names of the robot and solver parameters in which two PlannerConfigs differ.
+
+    The anchors are compared as points (``robot.anchors``, whether they came from
+    ``side_length`` and ``anchor_height`` or were given).
+    """
+    out = []
+    for prefix, x, y in (('robot', a.robot, b.robot), ('solver', a.options, b.options)):
+        for name in x.__dataclass_fields__:
+            if getattr(x, name) != getattr(y, name):
+                out.append(f'{prefix}.{name}')
+    return out
 
 
 def _number(values, key):
@@ -206,3 +350,77 @@ def _numbers(values, key):
 
 def _one_line(error):
     return ' '.join(str(error).split())
+
+
+def _yaml_error(error):
+    """Return a YAMLError as one line: 'line L, column C: problem (context)'."""
+    mark, problem = getattr(error, 'problem_mark', None), getattr(error, 'problem', None)
+    if mark is None or not problem:
+        return _one_line(error)
+    text = f'line {mark.line + 1}, column {mark.column + 1}: {_one_line(problem)}'
+    context = getattr(error, 'context', None)
+    return text + (f' ({_one_line(context)})' if context else '')
+
+
+def _sections(document, node, prefix=''):
+    """Yield the ``ros__parameters`` mappings of `document` whose header matches `node`."""
+    for key, value in document.items():
+        if key == 'ros__parameters':
+            if _header_matches(prefix, node):
+                yield value
+        elif isinstance(value, dict) and isinstance(key, str):
+            yield from _sections(value, node, f'{prefix}/{key.strip("/")}')
+
+
+def _header_matches(header, node):
+    """Whether a section header (``/**``, ``/ns/name``, ``name``) applies to `node`."""
+    pattern = [p for p in header.split('/') if p]
+    name = [p for p in node.split('/') if p]
+
+    def match(i, j):
+        if i == len(pattern):
+            return j == len(name)
+        if pattern[i] == '**':
+            return any(match(i + 1, k) for k in range(j, len(name) + 1))
+        return j < len(name) and pattern[i] in ('*', name[j]) and match(i + 1, j + 1)
+
+    return bool(pattern) and match(0, 0)
+
+
+def _check_array(key, value):
+    """Refuse a parameter array that ROS 2 cannot hold: mixed types, nested values."""
+    if not isinstance(value, list):
+        return
+    kinds = {type(v) for v in value}
+    if not kinds <= {bool, int, float, str}:
+        raise ValueError(f'{key}: an array holds numbers, booleans or strings, got {value!r}')
+    if kinds == {int, float}:
+        raise ValueError(f'{key} must not mix integers and floats (a ROS 2 array holds one '
+                         'type): write 1.0, not 1')
+    if len(kinds) > 1:
+        raise ValueError(f'{key} must hold values of one type, got {value!r}')
+
+
+def _plain(value, default=None):
+    """Return a parameter value as plain YAML data; a float parameter's integers as floats."""
+    floats = isinstance(default, float) or (
+        isinstance(default, list) and all(isinstance(v, float) for v in default))
+    if isinstance(value, (str, bool)) or value is None:
+        return value
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        integer = isinstance(value, (int, np.integer)) and not floats
+        return int(value) if integer else float(value)
+    values = [_plain(v) for v in value]
+    if floats and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        values = [float(v) for v in values]
+    return values
+
+
+class _Loader(yaml.SafeLoader):
+    """A SafeLoader that reads ``1e-4`` and ``1.0e5`` as floats, as rcl does."""
+
+
+_Loader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+$'),
+    list('-+0123456789.'))
