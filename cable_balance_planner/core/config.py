@@ -254,8 +254,11 @@ def params_from_yaml_text(text, name='parameters', node=f'/{NODE_NAME}'):
     params = {}
     for section in sections:
         params.update(flatten(section))
-    for key, value in params.items():
-        _check_array(key, value)
+    try:
+        for key, value in params.items():
+            _check_array(key, value)
+    except ValueError as error:
+        raise ValueError(f'config {name}: {error}') from None
     return params
 
 

@@ -59,7 +59,7 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from . import messages
-from .params import declare_parameters, ParameterGuard
+from .params import check_command_line, declare_parameters, ParameterGuard
 from ..core.config import NODE_NAME
 from ..core.planner import compare_unbalanced, plan
 
@@ -417,6 +417,9 @@ def main(args=None):
     """
     if not os.environ.get('AMENT_PREFIX_PATH'):
         os.environ['AMENT_PREFIX_PATH'] = sys.prefix
+    code = check_command_line(args)     # the parameters file as the offline planner reads it
+    if code is not None:
+        return code
     # SIGINT and SIGTERM only set an event that the spin loop polls: rclpy's own handlers
     # were seen to leave the executor waiting in rcl_wait now and then, so that the node
     # never exited. The context stays valid until the node has shut down, so waiting

@@ -10,17 +10,27 @@ rejected with the reason and the node keeps its previous values.
 A parameters file cannot express an empty list: ``counterweights: []`` arrives as an unset
 parameter, which `declare_parameters` stores as an empty list, as it does for the empty
 defaults (``counterweights``, ``robot.anchors``).
+
+The parameters file reads as the offline planner reads it (`check_command_line`, called by
+the node's ``main`` before ``rclpy.init``): an unknown name is an error (rclpy alone would
+ignore it), an integer is accepted for a float (rclpy alone refuses ``mass: 3``), and a
+missing or malformed file is one line and exit code 2 (rclpy alone raises an RCLError).
+``robot.max_torque`` is dynamically typed: one double or a double array of n values (an
+integer or an integer array too); `config_from_params` checks it.
 """
 
 import array
 import math
+import re
+import sys
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.parameter import Parameter
 
 from .messages import check_fields
-from ..core.config import ALL_PARAMETERS, config_from_params
+from ..core.config import ALL_PARAMETERS, config_from_params, NODE_NAME, read_params_file
 from ..core.planner import MODES
 
 STAMP_POLICIES = ('plan_time', 'zero')
@@ -38,6 +48,8 @@ INTEGER_RANGES = {
 }
 # The recording is one bag per node run: chosen at start-up.
 READ_ONLY = ('record', 'record_dir')
+# One double or an array of doubles (one per cable): checked by config_from_params.
+DYNAMIC = ('robot.max_torque',)
 CONSTRAINTS = {
     'mode': 'one of: ' + ', '.join(MODES),
     'stamp_policy': 'one of: ' + ', '.join(STAMP_POLICIES),
@@ -70,7 +82,8 @@ def descriptor(name):
     out = ParameterDescriptor(name=name, type=parameter_type(default).value,
                               description=description,
                               additional_constraints=CONSTRAINTS.get(name, ''),
-                              read_only=name in READ_ONLY)
+                              read_only=name in READ_ONLY,
+                              dynamic_typing=name in DYNAMIC)
     if name in FLOAT_RANGES:
         low, high = FLOAT_RANGES[name]
         out.floating_point_range = [FloatingPointRange(from_value=low, to_value=high,
@@ -94,24 +107,135 @@ def declare_parameters(node):
     """
     Declare every parameter of `ALL_PARAMETERS` on `node` and return the PlannerConfig.
 
+    An integer (array) given for a double (array) parameter, in a parameters file or with
+    ``-p``, is declared as the same value(s) in floating point.
+
     Raises
     ------
     ValueError
         If the values given at start-up (parameters file, ``-p``) are invalid.
     rclpy.exceptions.InvalidParameterTypeException
-        If one has the wrong type (for example ``2`` for a double: write ``2.0``).
+        If one has the wrong type (for example a string for a double).
     rclpy.exceptions.InvalidParameterValueException
         If one is outside its range.
 
     """
     for name, (default, _) in ALL_PARAMETERS.items():
         kind = parameter_type(default)
-        declared = node.declare_parameter(name, default if default != [] else kind,
-                                          descriptor(name))
+        declared = _declare(node, name, default if default != [] else kind)
         if declared.type_ == Parameter.Type.NOT_SET:
             # an empty default, or an empty list in the parameters file: store []
             node.set_parameters([Parameter(name, kind, [])])
     return node_config(current_values(node))
+
+
+def _declare(node, name, default):
+    """Declare one parameter; an integer override of a double one becomes a double."""
+    try:
+        return node.declare_parameter(name, default, descriptor(name))
+    except InvalidParameterTypeException as error:
+        kind = descriptor(name).type
+        if kind not in (Parameter.Type.DOUBLE.value, Parameter.Type.DOUBLE_ARRAY.value):
+            raise
+        refused = error
+    # Read the override with a dynamically typed declaration, then declare the parameter
+    # with its type and the value in floating point.
+    given = node.declare_parameter(name, None, ParameterDescriptor(name=name,
+                                                                   dynamic_typing=True))
+    node.undeclare_parameter(name)
+    if given.type_ == Parameter.Type.INTEGER and kind == Parameter.Type.DOUBLE.value:
+        value = float(given.value)
+    elif given.type_ == Parameter.Type.INTEGER_ARRAY and \
+            kind == Parameter.Type.DOUBLE_ARRAY.value:
+        value = [float(v) for v in given.value]
+    else:
+        raise refused
+    return node.declare_parameter(name, value, descriptor(name), ignore_override=True)
+
+
+def check_command_line(args=None, prog=NODE_NAME, err=None):
+    """
+    Check the ROS arguments of the node's command line before ``rclpy.init``.
+
+    Every ``--params-file`` is read as ``cable-balance-plan --config`` reads its file
+    (`core.config.read_params_file`: sections for this node, unknown names, types), the
+    files together (a later one overrides an earlier one) are checked as the node checks
+    its parameters (`node_config`), and rcl's own parse of the ROS arguments must succeed.
+    A failure is printed as one line on `err`.
+
+    Parameters
+    ----------
+    args : list of str, optional
+        The command line (default ``sys.argv``).
+    prog : str
+        First word of the message.
+    err : file, optional
+        Where the message goes (default ``sys.stderr``).
+
+    Returns
+    -------
+    int or None
+        2 after a failure (the exit code), None if the arguments are fine.
+
+    """
+    argv = list(sys.argv if args is None else args)
+    err = sys.stderr if err is None else err
+    files, node = ros_argument_files(argv)
+    try:
+        params = {}
+        for path in files:
+            params.update(read_params_file(path, node))
+        if files:
+            try:
+                node_config(params)
+            except ValueError as error:
+                raise ValueError(f'config {", ".join(files)}: {error}') from None
+        _rcl_parse(argv)
+    except ValueError as error:
+        print(f'{prog}: error: {error}', file=err)
+        return 2
+    return None
+
+
+def ros_argument_files(argv):
+    """
+    Return (the ``--params-file`` paths, the fully qualified node name) of a command line.
+
+    Only the ``--ros-args`` sections count (up to ``--``); the node name and namespace
+    follow ``-r``/``--remap`` ``__node:=`` and ``__ns:=`` if given.
+    """
+    files, name, namespace = [], NODE_NAME, '/'
+    ros, k = False, 0
+    while k < len(argv):
+        token = argv[k]
+        if token == '--ros-args':
+            ros = True
+        elif token == '--':
+            ros = False
+        elif ros and token in ('--params-file', '-r', '--remap') and k + 1 < len(argv):
+            k += 1
+            value = argv[k]
+            if token == '--params-file':
+                files.append(value)
+            else:
+                match = re.fullmatch(r'(?:[^:=]+:)?(__node|__name|__ns):=(.+)', value)
+                if match and match.group(1) == '__ns':
+                    namespace = match.group(2)
+                elif match:
+                    name = match.group(2)
+        k += 1
+    return files, f'/{namespace.strip("/")}/{name}'.replace('//', '/')
+
+
+def _rcl_parse(argv):
+    """Let rcl parse the ROS arguments (as ``rclpy.init`` will); ValueError if it fails."""
+    from rclpy.utilities import remove_ros_args
+
+    try:
+        remove_ros_args(argv)
+    except Exception as error:  # noqa: B902 - rclpy's RCLInvalidROSArgsError and kin
+        text = re.sub(r', at /\S+:\d+', '', ' '.join(str(error).split()))
+        raise ValueError(f'invalid ROS arguments: {text}') from None
 
 
 def current_values(node):
