@@ -186,7 +186,11 @@ def unknown_parameters(names):
     known = list(ALL_PARAMETERS) + list(ROS_PARAMETERS)
     parts = []
     for name in names:
-        close = difflib.get_close_matches(name, known, n=1, cutoff=0.8)
+        # the last part among the names of the same group, else the whole name
+        group, _, leaf = name.rpartition('.')
+        leaves = {k.rpartition('.')[2]: k for k in known if k.rpartition('.')[0] == group}
+        close = [leaves[c] for c in difflib.get_close_matches(leaf, leaves, n=1)] or \
+            difflib.get_close_matches(name, known, n=1, cutoff=0.8)
         parts.append(f'{name} (did you mean {close[0]}?)' if close else name)
     return f'unknown parameter{"s" if len(parts) > 1 else ""} {", ".join(parts)}'
 
