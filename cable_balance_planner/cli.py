@@ -9,6 +9,7 @@ import json
 import os
 import sys
 
+from .console import run
 from .core.config import config_from_params, load_config
 from .core.planner import plan
 from .core.report import format_table, to_json_dict
@@ -127,8 +128,8 @@ def write_plots(out_dir, result, config):
 
 
 def main_entry():
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point (a closed pipe or Ctrl-C ends it quietly)."""
+    run(main)
 
 
 if __name__ == '__main__':

@@ -246,3 +246,41 @@ def write_recording(record_dir, plans, doctor=None):
                            4, t, error='goal is outside the workspace')
     recorder.close()
     return recorder, written
+
+
+def write_mcap(path, entries):
+    """
+    Write an MCAP file in the recorder's conventions from a list of entries, in order.
+
+    Each entry is ``('message', topic, msg, time_ns)`` (topics and QoS as the node's) or
+    ``('metadata', name, {key: value})``: a Metadata record at that place in the file,
+    after every message before it (the chunk is closed first).
+    """
+    from cable_balance_planner.ros.bag_format import LIBRARY, message_definition, PROFILE
+    from cable_balance_planner.ros.bag_format import qos_profiles_yaml, qos_to_dict
+    from cable_balance_planner.ros.bag_format import type_name
+    from mcap.writer import Writer
+    from rclpy.serialization import serialize_message
+
+    with open(path, 'wb') as stream:
+        writer = Writer(stream)
+        writer.start(profile=PROFILE, library=LIBRARY)
+        schemas, channels = {}, {}
+        for topic, msg_type in {**INPUTS, **OUTPUTS}.items():
+            name = type_name(msg_type)
+            if name not in schemas:
+                encoding, text = message_definition(name)
+                schemas[name] = writer.register_schema(name, encoding, text.encode())
+            qos = VOLATILE if topic in INPUTS else LATCHED
+            channels[topic] = writer.register_channel(
+                topic, 'cdr', schemas[name],
+                {'offered_qos_profiles': qos_profiles_yaml([qos_to_dict(qos)])})
+        for kind, *rest in entries:
+            if kind == 'metadata':
+                writer.flush()
+                writer.add_metadata(rest[0], rest[1])
+            else:
+                topic, msg, time_ns = rest
+                writer.add_message(channels[topic], time_ns, serialize_message(msg), time_ns)
+        writer.finish()
+    return str(path)

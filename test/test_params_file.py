@@ -46,7 +46,8 @@ REFUSED = [
 ]
 # name, file text: each gives mass 4 kg and max_torque 100 N m (1e2).
 ACCEPTED = [
-    ('integer for float, /**', '/**:\n  ros__parameters:\n    robot: {mass: 4, max_torque: 100}\n'),
+    ('integer for float, /**',
+     '/**:\n  ros__parameters:\n    robot: {mass: 4, max_torque: 100}\n'),
     ('/cable_balance_planner', '/cable_balance_planner:\n  ros__parameters:\n    robot:\n'
      '      mass: 4.0\n      max_torque: 1e2\n'),
     ('cable_balance_planner, other nodes ignored, later sections override',
@@ -92,7 +93,7 @@ def test_rcl_refusal_is_one_line_too(tmp_path):
     node = _node(path, tmp_path)
     assert node.returncode == 2 and node.stdout == ''
     assert node.stderr == (
-        "cable_balance_planner: error: invalid ROS arguments: Failed to parse ROS arguments: "
+        'cable_balance_planner: error: invalid ROS arguments: Failed to parse ROS arguments: '
         f"Couldn't parse params file: '--params-file {path}'. Error: Sequence should be of "
         "same type. Value type 'double' do not belong at line_num 3\n")
 

@@ -166,10 +166,10 @@ def test_replan_passes_on_a_fresh_recording(tmp_path, plans, capsys):
     assert lines[0].split()[:3] == ['#', 'request', 'mode']
     assert [line.split()[1] for line in lines[1:5]] == [
         'goal_pose', 'goal_pose', 'plan_request', 'goal_pose']
-    assert [line.split()[2] for line in lines[1:5]] == [
-        'balanced', 'balanced', 'fixed', 'balanced']
-    assert all(line.rstrip().endswith('ok') for line in lines[1:5])
-    assert lines[-1] == '4 requests: 4 ok, 0 differ'
+    assert [line.split()[2] for line in lines[1:5]] == ['balanced', 'balanced', 'fixed', '-']
+    assert all(line.rstrip().endswith('ok') for line in lines[1:4])
+    assert lines[4].endswith('rejected by the node: not re-planned')
+    assert lines[-1] == '4 requests: 3 ok, 0 differ; not compared: rejected 1'
 
 
 def test_replan_fails_on_altered_counterweights(tmp_path, plans, capsys):
@@ -181,7 +181,7 @@ def test_replan_fails_on_altered_counterweights(tmp_path, plans, capsys):
     assert replay.main(['--replan', recorder.bag_path]) == 1
     out = capsys.readouterr().out.splitlines()
     assert out[2].endswith('DIFF: counterweights') and out[1].endswith('ok')
-    assert out[-1] == '4 requests: 3 ok, 1 differ'
+    assert out[-1] == '4 requests: 2 ok, 1 differ; not compared: rejected 1'
 
 
 def test_replan_fails_on_altered_objective(tmp_path, plans, capsys):

@@ -87,6 +87,8 @@ class McapContents:
     messages : list of mcap.records.Message
         In file order.
     metadata : list of mcap.records.Metadata
+    metadata_positions : list of int
+        For each metadata record, the number of messages before it in the file.
     complete : bool
         The file ends with a footer (it was closed); False after a crash.
     valid_bytes : int
@@ -98,6 +100,7 @@ class McapContents:
         self.header = None
         self.schemas, self.channels = {}, {}
         self.messages, self.metadata = [], []
+        self.metadata_positions = []
         self.complete = False
         self.valid_bytes = 0
 
@@ -179,6 +182,7 @@ def read_mcap(path):
                 out.messages.append(record)
             elif isinstance(record, Metadata):
                 out.metadata.append(record)
+                out.metadata_positions.append(len(out.messages))
             elif isinstance(record, Footer):
                 break
     except EndOfFile:
