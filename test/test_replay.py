@@ -222,3 +222,105 @@ def test_rebuild_metadata_command(tmp_path, plans, capsys):
     assert f'{len(written)} messages on 9 topics' in capsys.readouterr().out
     with open(path) as stream:
         assert stream.read() == original
+
+
+# --- discovery before playing --------------------------------------------------------------
+
+def _status_bag(tmp_path, count=4):
+    """Record `count` statuses 50 ms apart, each followed by a counterweights message."""
+    recorder = rec.BagRecorder(str(tmp_path))
+    recorder.add_topic(NS + 'plan_status', DiagnosticArray, LATCHED)
+    recorder.add_topic(NS + 'counterweights', Float64MultiArray, LATCHED)
+    t0 = 1_700_000_000_000_000_000
+    for k in range(count):
+        t = t0 + k * 50_000_000
+        recorder.write(NS + 'plan_status', _status(f'status {k}'), t)
+        recorder.write(NS + 'counterweights', Float64MultiArray(data=[float(k)]), t)
+    recorder.close()
+    return recorder.bag_path
+
+
+class _Listener:
+    """A node that has just started: volatile subscriptions (nothing latched reaches it)."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('replay_listener', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.statuses, self.weights = [], []
+
+    def subscribe(self, topic):
+        if topic == 'plan_status':
+            self.node.create_subscription(DiagnosticArray, NS + 'plan_status',
+                                          lambda m: self.statuses.append(m.status[0].message),
+                                          VOLATILE)
+        else:
+            self.node.create_subscription(Float64MultiArray, NS + 'counterweights',
+                                          lambda m: self.weights.append(m.data[0]), VOLATILE)
+
+    def spin_while(self, proc, until, timeout=60.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and (proc.poll() is None or not until()):
+            self.executor.spin_once(timeout_sec=0.01)
+            if proc.poll() is not None and not until():
+                for _ in range(20):     # what is still in flight
+                    self.executor.spin_once(timeout_sec=0.01)
+                break
+
+    def close(self):
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def test_default_replay_reaches_a_listener_that_has_just_started(tmp_path):
+    bag = _status_bag(tmp_path)
+    listener = _Listener()
+    listener.subscribe('plan_status')
+    try:
+        proc = subprocess.Popen(REPLAY + [bag], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        listener.spin_while(proc, lambda: len(listener.statuses) == 4)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        listener.close()
+    assert listener.statuses == [f'status {k}' for k in range(4)]
+    assert proc.returncode == 0 and err == ''
+    assert out == 'cable-balance-replay: published 8 messages on 2 topics\n'
+
+
+def test_wait_for_subscribers_waits_only_for_the_topics_asked_for(tmp_path):
+    """Without --topics, one subscribed topic is enough; with it, each asked one."""
+    bag = _status_bag(tmp_path)
+    listener = _Listener()
+    listener.subscribe('plan_status')
+    try:
+        started = time.monotonic()
+        proc = subprocess.Popen(REPLAY + [bag, '--wait-for-subscribers', '600'], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        listener.spin_while(proc, lambda: len(listener.statuses) == 4, timeout=120)
+        proc.communicate(timeout=120)       # not 600 s: counterweights has no subscriber
+        assert time.monotonic() - started < 120
+        assert listener.statuses == [f'status {k}' for k in range(4)]
+        listener.statuses.clear()
+        proc = subprocess.Popen(REPLAY + [bag, '--wait-for-subscribers', '600', '--topics',
+                                          'plan_status', 'counterweights'],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        listener.spin_while(proc, lambda: False, timeout=3.0)
+        assert proc.poll() is None and listener.statuses == []     # waits for counterweights
+        listener.subscribe('counterweights')
+        listener.spin_while(proc, lambda: len(listener.weights) == 4, timeout=120)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        listener.close()
+    assert listener.weights == [0.0, 1.0, 2.0, 3.0]
+    assert listener.statuses == [f'status {k}' for k in range(4)]
+    assert proc.returncode == 0 and err == ''

@@ -35,6 +35,14 @@ PLAN_STATUS = f'/{NODE}/plan_status'
 COUNTERWEIGHTS = f'/{NODE}/counterweights'
 END_EFFECTOR_TRAJECTORY = f'/{NODE}/end_effector_trajectory'
 DIAGNOSTIC_ERROR = 2
+# Discovery before playing (s): the graph must stay unchanged this long, within the timeout.
+# Fast DDS on loopback was measured to match a subscriber that already runs 0.0-2.3 s after
+# the publisher was created (1.1-1.6 s typically, on a loaded 2-core machine).
+DISCOVERY_SETTLE = 3.0
+DISCOVERY_TIMEOUT = 10.0
+POLL_PERIOD = 0.02
+# Longest wait (s) for the subscribers to acknowledge the last reliable messages.
+ACK_TIMEOUT = 5.0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -72,12 +80,17 @@ def build_parser():
                         'goal_pose)')
     p.add_argument('--start-offset', type=_non_negative, default=0.0, metavar='S',
                    help='skip the first S seconds of the recording')
-    p.add_argument('--delay', type=_non_negative, default=0.5, metavar='S',
-                   help='wait S seconds after creating the publishers, for discovery '
-                        '(default 0.5)')
+    p.add_argument('--discovery-timeout', type=_non_negative, default=DISCOVERY_TIMEOUT,
+                   metavar='S',
+                   help='before playing, wait until the subscribers that exist are matched '
+                        'and the ROS graph has been unchanged for '
+                        f'{DISCOVERY_SETTLE:g} s, at most S seconds (default '
+                        f'{DISCOVERY_TIMEOUT:g})')
+    p.add_argument('--delay', type=_non_negative, default=0.0, metavar='S',
+                   help='wait S more seconds after discovery (default 0)')
     p.add_argument('--wait-for-subscribers', type=_non_negative, default=0.0, metavar='S',
-                   help='before playing, wait up to S seconds until every played topic has '
-                        'a subscriber (DDS discovery can take a few seconds)')
+                   help='before playing, wait up to S seconds until each topic of --topics '
+                        '(without --topics: any played topic) has a subscriber')
     p.add_argument('--keep-alive', type=_non_negative, default=0.0, metavar='S',
                    help='keep the publishers (and the latched messages) S seconds after '
                         'the last message; inf: until Ctrl-C (default 0)')
@@ -200,6 +213,89 @@ def _sleep_until(deadline, ok):
     return False
 
 
+def wait_for_discovery(node, publishers, timeout, settle=DISCOVERY_SETTLE, ok=lambda: True):
+    """
+    Wait until the subscribers that exist are matched, at most `timeout` seconds.
+
+    Done when, for every topic, the publisher has matched as many subscriptions as the ROS
+    graph lists, and the graph (nodes, subscription counts) has not changed for `settle`
+    seconds: DDS finds the participants already running within its first announcements,
+    so a listener that has just started is matched before the first message.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node of the publishers.
+    publishers : dict
+        Topic name -> rclpy Publisher.
+    timeout, settle : float
+        Seconds.
+    ok : callable
+        Stop waiting when it returns False.
+
+    Returns
+    -------
+    bool
+        Whether discovery settled before the timeout.
+
+    """
+    start = last_change = time.monotonic()
+    last = None
+    while ok():
+        now = time.monotonic()
+        counts = tuple((topic, node.count_subscribers(topic), pub.get_subscription_count())
+                       for topic, pub in sorted(publishers.items()))
+        state = (tuple(sorted(node.get_node_names_and_namespaces())), counts)
+        if state != last:
+            last, last_change = state, now
+        if all(matched >= known for _, known, matched in counts) and \
+                now - last_change >= min(settle, timeout):
+            return True
+        if now - start >= timeout:
+            return False
+        time.sleep(POLL_PERIOD)
+    return False
+
+
+def wait_for_subscribers(publishers, wanted, timeout, ok=lambda: True):
+    """
+    Wait up to `timeout` s until each topic of `wanted` has a subscriber (None: any topic).
+
+    Returns
+    -------
+    bool
+        Whether they have.
+
+    """
+    if wanted:
+        chosen = [pub for topic, pub in publishers.items() if topic in wanted]
+
+        def ready():
+            return all(pub.get_subscription_count() > 0 for pub in chosen)
+    else:
+        def ready():
+            return any(pub.get_subscription_count() > 0 for pub in publishers.values())
+    deadline = time.monotonic() + timeout
+    while ok() and not ready():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(POLL_PERIOD)
+    return ready()
+
+
+def _wait_for_acks(publishers):
+    """Give the subscribers up to ACK_TIMEOUT s to acknowledge the reliable messages."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + ACK_TIMEOUT
+    for pub in publishers:
+        left = max(0.0, deadline - time.monotonic())
+        try:
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        except Exception:  # noqa: B902 - the context was shut down (SIGINT, SIGTERM)
+            return
+
+
 def play(contents, messages, args, log=print):
     """Publish `messages` over ROS 2 as `args` say; return the exit code."""
     import rclpy
@@ -233,11 +329,11 @@ def play(contents, messages, args, log=print):
             profiles = parse_qos_profiles(channel.metadata.get('offered_qos_profiles', ''))
             qos = qos_from_dict(profiles[0] if profiles else {})
             publishers[cid] = node.create_publisher(msg_type, channel.topic, qos)
+        by_topic = {channels[cid].topic: pub for cid, pub in publishers.items()}
+        wait_for_discovery(node, by_topic, args.discovery_timeout, ok=rclpy.ok)
         if args.wait_for_subscribers > 0:
-            deadline = time.monotonic() + args.wait_for_subscribers
-            _sleep_until(deadline, lambda: rclpy.ok() and any(
-                p.get_subscription_count() == 0 for p in publishers.values()))
-        time.sleep(args.delay)
+            wait_for_subscribers(by_topic, wanted, args.wait_for_subscribers, ok=rclpy.ok)
+        _sleep_until(time.monotonic() + args.delay, rclpy.ok)
         plan = schedule(messages, args.start_offset, args.rate)
         while True:
             start = time.monotonic()
@@ -250,6 +346,7 @@ def play(contents, messages, args, log=print):
                 publisher.publish(bytes(message.data))
             if not args.loop or not plan or not rclpy.ok():
                 break
+        _wait_for_acks(publishers.values())
         log(f'cable-balance-replay: published {len(plan)} messages on '
             f'{len(publishers)} topics')
         if args.keep_alive > 0:
