@@ -196,3 +196,22 @@ def test_core_imports_no_rclpy():
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize('script', ['cable-balance-plan', 'cable-balance-replay'])
+def test_help_prints_usage_and_exits_0(script):
+    proc = subprocess.run([os.path.join(os.path.dirname(sys.executable), script), '--help'],
+                          capture_output=True, text=True, timeout=60)
+    assert (proc.returncode, proc.stderr) == (0, '')
+    assert proc.stdout.startswith(f'usage: {script} ')
+    assert '--config' in proc.stdout
+
+
+def test_closed_pipe_ends_quietly():
+    """``cable-balance-plan ... --json | head -c 10``: no traceback, exit code 141."""
+    proc = subprocess.Popen([PLAN, *PATH1, '--json', '--samples', '5001', '--no-compare'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout.read(10) == b'{"status":'
+    proc.stdout.close()     # the JSON (about 3 MB) does not fit in the pipe
+    err = proc.stderr.read()
+    assert (proc.wait(timeout=120), err) == (141, b'')

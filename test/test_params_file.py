@@ -208,3 +208,19 @@ def test_differences_name_the_parameters():
 def test_unknown_names_are_suggested(params, message):
     with pytest.raises(ValueError, match=f'^{re.escape(message)}$'):
         config.config_from_params(params)
+
+
+@pytest.mark.parametrize('value', ['233', '-1', 'seven'])
+def test_domain_id_outside_0_232_is_one_line_exit_2(tmp_path, value):
+    from bag_samples import sample_plans, write_recording
+
+    recorder, _ = write_recording(tmp_path, sample_plans())
+    env = dict(os.environ, ROS_DOMAIN_ID=value)
+    message = f"error: ROS_DOMAIN_ID must be an integer from 0 to 232, got '{value}'\n"
+    for argv, prog in (([executable(), '--ros-args', '-p', f'record_dir:={tmp_path / "r"}'],
+                        'cable_balance_planner'),
+                       ([executable('cable-balance-replay'), recorder.bag_path],
+                        'cable-balance-replay')):
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=60, env=env)
+        assert (proc.returncode, proc.stdout, proc.stderr) == (2, '', f'{prog}: {message}')
+    assert not os.path.exists(tmp_path / 'r')

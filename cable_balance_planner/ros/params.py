@@ -21,6 +21,7 @@ integer or an integer array too); `config_from_params` checks it.
 
 import array
 import math
+import os
 import re
 import sys
 
@@ -48,6 +49,8 @@ INTEGER_RANGES = {
 }
 # The recording is one bag per node run: chosen at start-up.
 READ_ONLY = ('record', 'record_dir')
+# Largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits (Fast DDS port mapping).
+MAX_DOMAIN_ID = 232
 # One double or an array of doubles (one per cable): checked by config_from_params.
 DYNAMIC = ('robot.max_torque',)
 CONSTRAINTS = {
@@ -157,7 +160,8 @@ def check_command_line(args=None, prog=NODE_NAME, err=None):
     """
     Check the ROS arguments of the node's command line before ``rclpy.init``.
 
-    Every ``--params-file`` is read as ``cable-balance-plan --config`` reads its file
+    ``ROS_DOMAIN_ID`` must be valid (`check_domain_id`). Every ``--params-file`` is read
+    as ``cable-balance-plan --config`` reads its file
     (`core.config.read_params_file`: sections for this node, unknown names, types), the
     files together (a later one overrides an earlier one) are checked as the node checks
     its parameters (`node_config`), and rcl's own parse of the ROS arguments must succeed.
@@ -182,6 +186,7 @@ def check_command_line(args=None, prog=NODE_NAME, err=None):
     err = sys.stderr if err is None else err
     files, node = ros_argument_files(argv)
     try:
+        check_domain_id()
         params = {}
         for path in files:
             params.update(read_params_file(path, node))
@@ -195,6 +200,25 @@ def check_command_line(args=None, prog=NODE_NAME, err=None):
         print(f'{prog}: error: {error}', file=err)
         return 2
     return None
+
+
+def check_domain_id(environ=None):
+    """
+    Check ``ROS_DOMAIN_ID``: unset, empty, or an integer from 0 to `MAX_DOMAIN_ID`.
+
+    Fast DDS maps domain d to UDP ports 7400 + 250 d + ...; above 232 they pass 65535 and
+    the participant cannot be created (a cryptic port error deep in the middleware).
+
+    Raises
+    ------
+    ValueError
+        ``ROS_DOMAIN_ID must be an integer from 0 to 232, got '300'``.
+
+    """
+    value = (os.environ if environ is None else environ).get('ROS_DOMAIN_ID', '').strip()
+    if value and (not value.isdigit() or int(value) > MAX_DOMAIN_ID):
+        raise ValueError(f'ROS_DOMAIN_ID must be an integer from 0 to {MAX_DOMAIN_ID}, got '
+                         f'{value!r}')
 
 
 def ros_argument_files(argv):

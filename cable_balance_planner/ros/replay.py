@@ -301,6 +301,9 @@ def play(contents, messages, args, log=print):
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from .params import check_domain_id
+
+    check_domain_id()
     wanted = None
     if args.topics:     # full names, or names relative to the node: 'goal_pose'
         wanted = {t if t.startswith('/') else f'/{NODE}/{t}' for t in args.topics}
