@@ -309,7 +309,7 @@ def test_shutdown_while_solving(context):
 
 @pytest.mark.parametrize('args, match', [
     (['-p', 'mode:=foo'], 'mode must be one of'),
-    (['-p', 'final_time:=2'], "expecting type 'DOUBLE'"),
+    (['-p', 'final_time:=fast'], "expecting type 'DOUBLE'"),   # an integer is accepted
     (['-p', 'sample_rate:=-5.0'], 'sample_rate'),
 ])
 def test_invalid_start_up_parameters_exit_2(args, match):

@@ -117,17 +117,18 @@ def test_accepted_file_gives_the_same_robot_to_node_and_cli(tmp_path, name, text
     assert cli.returncode == 0 and cli.stderr == ''
     assert json.loads(cli.stdout)['objective'] == pytest.approx(reference_objective,
                                                                 rel=1e-9)
-    node = NodeProcess('--params-file', path, '-p', 'record:=false')
+    node = NodeProcess('--params-file', path, '-p', 'record:=false', '-p', 'final_time:=2')
     try:
         with rclpy_context() as context:
             client = PlannerClient(context)
             try:
                 assert client.wait_ready(), node.output()
-                got = client.get_parameters('robot.mass', 'robot.max_torque')
+                got = client.get_parameters('robot.mass', 'robot.max_torque', 'final_time')
             finally:
                 client.destroy()
         assert got['robot.mass'] == 4.0 and isinstance(got['robot.mass'], float)
         assert got['robot.max_torque'] in (100.0, [100.0] * 3)
+        assert got['final_time'] == 2.0 and isinstance(got['final_time'], float)   # -p 2
     finally:
         assert node.stop() == 0, node.output()
     assert 'error' not in node.output().lower()

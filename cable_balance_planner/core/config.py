@@ -44,6 +44,9 @@ NODE_NAME = 'cable_balance_planner'
 # with (one key, PARAMETERS_KEY: a parameters file written by `params_to_yaml`).
 PARAMETERS_METADATA = 'cable_balance_planner.parameters'
 PARAMETERS_KEY = 'yaml'
+# Header stamp policies of the node's outputs; fields of a ~/pulley_trajectory point.
+STAMP_POLICIES = ('plan_time', 'zero')
+JOINT_FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
 # Parameters that every rclpy node declares: accepted in a file, not used by the planner.
 ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
@@ -267,11 +270,85 @@ def params_from_yaml_text(text, name='parameters', node=f'/{NODE_NAME}'):
 
 
 def config_from_params_checked(params, name='parameters'):
-    """Return `config_from_params` of `params`; a ValueError names the source `name`."""
+    """
+    Return the PlannerConfig of the flat parameters of a file, all of them checked.
+
+    The robot and solver parameters by `config_from_params`, the task and node parameters
+    by `check_task`, as the node checks its parameters; a ValueError names the source
+    `name`.
+    """
     try:
-        return config_from_params(params)
+        config = config_from_params(params)
+        check_task(config)
+        return config
     except ValueError as error:
         raise ValueError(f'config {name}: {error}') from None
+
+
+def check_task(config):
+    """
+    Check the task and node parameters of a PlannerConfig against its robot.
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter and what is wrong with it.
+
+    """
+    from .planner import MODES
+
+    p, robot = config.params, config.robot
+    if p['mode'] not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {p['mode']!r}")
+    mc = _plain(p['counterweights'])
+    if mc:
+        n = robot.n_cables
+        if len(mc) != n or not all(_finite(m) and m >= 0.0 for m in mc):
+            raise ValueError(f'counterweights must be empty or {n} values >= 0 kg (one per '
+                             f'cable), got {mc}')
+    for name in ('final_time', 'sample_rate'):
+        if not _finite(p[name]) or p[name] <= 0.0:
+            raise ValueError(f'{name} must be finite and > 0, got {p[name]!r}')
+    robot.check_position(_plain(p['start_position']), 'start_position')
+    if not isinstance(p['frame_id'], str) or not p['frame_id']:
+        raise ValueError('frame_id must be a non-empty frame name')
+    if not isinstance(p['record_dir'], str) or not p['record_dir']:
+        raise ValueError('record_dir must be a non-empty directory name')
+    check_fields(_plain(p['pulley_trajectory_fields']))
+    if p['stamp_policy'] not in STAMP_POLICIES:
+        raise ValueError(f"stamp_policy must be one of {', '.join(STAMP_POLICIES)}, got "
+                         f"{p['stamp_policy']!r}")
+    size = p['queue_size']
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise ValueError(f'queue_size must be an integer >= 1, got {size!r}')
+
+
+def check_fields(fields):
+    """
+    Return `fields` as a tuple if it is a valid choice of pulley_trajectory point fields.
+
+    Raises
+    ------
+    ValueError
+        For an empty choice, an unknown name or a repeated name.
+
+    """
+    fields = tuple(fields or ())
+    if not fields:
+        raise ValueError('pulley_trajectory_fields must name at least one of '
+                         f'{", ".join(JOINT_FIELDS)}')
+    unknown = [f for f in fields if f not in JOINT_FIELDS]
+    if unknown:
+        raise ValueError(f'pulley_trajectory_fields: unknown field(s) {", ".join(unknown)}; '
+                         f'choose from {", ".join(JOINT_FIELDS)}')
+    if len(set(fields)) != len(fields):
+        raise ValueError('pulley_trajectory_fields must not repeat a field')
+    return fields
+
+
+def _finite(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value)
 
 
 def config_from_yaml_text(text, name='parameters'):

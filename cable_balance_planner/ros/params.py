@@ -20,7 +20,6 @@ integer or an integer array too); `config_from_params` checks it.
 """
 
 import array
-import math
 import os
 import re
 import sys
@@ -30,11 +29,12 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.parameter import Parameter
 
-from .messages import check_fields
-from ..core.config import ALL_PARAMETERS, config_from_params, NODE_NAME, read_params_file
+from ..core.config import ALL_PARAMETERS, check_task, config_from_params, NODE_NAME
+from ..core.config import read_params_file, STAMP_POLICIES
 from ..core.planner import MODES
 
-STAMP_POLICIES = ('plan_time', 'zero')
+__all__ = ['check_command_line', 'check_domain_id', 'check_task', 'declare_parameters',
+           'node_config', 'ParameterGuard', 'STAMP_POLICIES']
 # Ranges enforced by rclpy before `node_config` sees a value (inclusive bounds).
 FLOAT_RANGES = {
     'final_time': (0.0, 3600.0),
@@ -281,50 +281,6 @@ def node_config(values):
     config = config_from_params(values)
     check_task(config)
     return config
-
-
-def check_task(config):
-    """
-    Check the task and node parameters of a PlannerConfig against its robot.
-
-    Raises
-    ------
-    ValueError
-        Naming the parameter and what is wrong with it.
-
-    """
-    p, robot = config.params, config.robot
-    if p['mode'] not in MODES:
-        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {p['mode']!r}")
-    mc = plain(p['counterweights'])
-    if mc:
-        n = robot.n_cables
-        if len(mc) != n or not all(_finite(m) and m >= 0.0 for m in mc):
-            raise ValueError(f'counterweights must be empty or {n} values >= 0 kg (one per '
-                             f'cable), got {mc}')
-    for name in ('final_time', 'sample_rate'):
-        if not _finite(p[name]) or p[name] <= 0.0:
-            raise ValueError(f'{name} must be finite and > 0, got {p[name]!r}')
-    try:
-        robot.check_position(plain(p['start_position']), 'start_position')
-    except ValueError as error:
-        raise ValueError(str(error)) from None
-    if not isinstance(p['frame_id'], str) or not p['frame_id']:
-        raise ValueError('frame_id must be a non-empty frame name')
-    if not isinstance(p['record_dir'], str) or not p['record_dir']:
-        raise ValueError('record_dir must be a non-empty directory name')
-    check_fields(plain(p['pulley_trajectory_fields']))
-    if p['stamp_policy'] not in STAMP_POLICIES:
-        raise ValueError(f"stamp_policy must be one of {', '.join(STAMP_POLICIES)}, got "
-                         f"{p['stamp_policy']!r}")
-    size = p['queue_size']
-    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
-        raise ValueError(f'queue_size must be an integer >= 1, got {size!r}')
-
-
-def _finite(value):
-    return isinstance(value, (int, float)) and not isinstance(value, bool) \
-        and math.isfinite(value)
 
 
 class ParameterGuard:
