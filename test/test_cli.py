@@ -215,3 +215,57 @@ def test_closed_pipe_ends_quietly():
     proc.stdout.close()     # the JSON (about 3 MB) does not fit in the pipe
     err = proc.stderr.read()
     assert (proc.wait(timeout=120), err) == (141, b'')
+
+
+DOC = os.path.join(HERE, '..', 'doc', 'cli.md')
+
+
+def _doc_table(first_header):
+    """Return {first cell: second cell} of the doc/cli.md table whose header starts so."""
+    with open(DOC) as stream:
+        lines = stream.read().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f'| {first_header} |'))
+    rows = {}
+    for line in lines[start + 2:]:
+        if not line.startswith('|'):
+            break
+        cells = [c.strip() for c in line.strip('|').split('|')]
+        for key in cells[0].split(', '):
+            rows[key.strip('`')] = cells[1].strip('`')
+    return rows
+
+
+def test_doc_lists_every_parameter_with_its_default():
+    from cable_balance_planner.core.config import ALL_PARAMETERS
+
+    def shown(value):
+        if isinstance(value, bool):
+            return 'true' if value else 'false'
+        if isinstance(value, list):
+            return '[' + ', '.join(map(shown, value)) + ']' if value else 'absent'
+        return '.inf' if value == float('inf') else str(value)
+
+    rows = _doc_table('parameter')
+    assert {name: rows.get(name) for name in ALL_PARAMETERS} == {
+        name: shown(default) for name, (default, _) in ALL_PARAMETERS.items()}
+
+
+def test_doc_lists_every_json_key(path1_json):
+    rows = _doc_table('key')
+    assert set(path1_json) <= set(rows)
+
+
+def test_pulley_angle_is_zero_at_the_origin_and_grows_as_the_cable_shortens(path1_json):
+    """beta_i = (|P_i| - |P_i - X|) / r, the documented zero and sign."""
+    from cable_balance_planner.core.robot import paper_robot
+
+    robot = paper_robot()
+    P, r = np.array(robot.anchors), robot.pulley_radius
+    tr = path1_json['trajectory']
+    for X, beta, L in zip(tr['position'], tr['pulley_angle'], tr['cable_length']):
+        assert_allclose(L, np.linalg.norm(P - X, axis=1), atol=1e-9)
+        assert_allclose(beta, (np.linalg.norm(P, axis=1) - L) / r, atol=1e-7)
+    # over the motion: beta grows by exactly what the cable shortens, over r
+    dL = np.diff(np.array(tr['cable_length'])[[0, -1]], axis=0)[0]
+    dbeta = np.diff(np.array(tr['pulley_angle'])[[0, -1]], axis=0)[0]
+    assert_allclose(dbeta, -dL / r, atol=1e-7)
