@@ -592,8 +592,9 @@ def attach_parameters(requests, records, override=None, override_name=None, err=
     Set `Request.configs` of every request: the parameters to re-plan it with.
 
     A request is re-planned with the parameters in force when the node received it (the
-    last record before it); parameters recorded between the request and its status (a
-    change while it waited) are tried too. `override` (``--config``) replaces them, with a
+    last record before it); if they do not reproduce it, the record before that one and
+    those recorded between the request and its status (a change while it waited) are
+    tried too. `override` (``--config``) replaces them, with a
     warning on `err` naming the parameters that differ. Without records and override: the
     paper's robot and the default solver options, with a warning.
 
@@ -628,7 +629,9 @@ def attach_parameters(requests, records, override=None, override_name=None, err=
         before = [c for position, c in records if position <= request.index]
         status = request.recorded.index if request.recorded is not None else request.index
         later = [c for position, c in records if request.index < position <= status]
-        request.configs = (before[-1:] or records[:1] and [records[0][1]]) + later
+        # in force at receipt first; around a change, the one before it too (a record
+        # written while the request was still in the writer's open chunk precedes it)
+        request.configs = (before[::-1][:2] or [records[0][1]]) + later
     return records[0][1]
 
 
