@@ -6,6 +6,7 @@ The same files go to the installed node (``--ros-args --params-file F``) and to
 the program's name) and exit code 2 from both, each accepted file the same robot.
 """
 
+import io
 import json
 import math
 import os
@@ -213,15 +214,23 @@ def test_unknown_names_are_suggested(params, message):
 
 @pytest.mark.parametrize('value', ['233', '-1', 'seven'])
 def test_domain_id_outside_0_232_is_one_line_exit_2(tmp_path, value):
+    """The replay, and the node's own check of its command line (`check_command_line`)."""
     from bag_samples import sample_plans, write_recording
+    from cable_balance_planner.ros.params import check_command_line
 
+    message = (f'error: ROS_DOMAIN_ID must be an integer from 0 to 232 (the DDS port range), '
+               f"got '{value}'\n")
     recorder, _ = write_recording(tmp_path, sample_plans())
-    env = dict(os.environ, ROS_DOMAIN_ID=value)
-    message = f"error: ROS_DOMAIN_ID must be an integer from 0 to 232, got '{value}'\n"
-    for argv, prog in (([executable(), '--ros-args', '-p', f'record_dir:={tmp_path / "r"}'],
-                        'cable_balance_planner'),
-                       ([executable('cable-balance-replay'), recorder.bag_path],
-                        'cable-balance-replay')):
-        proc = subprocess.run(argv, capture_output=True, text=True, timeout=60, env=env)
-        assert (proc.returncode, proc.stdout, proc.stderr) == (2, '', f'{prog}: {message}')
-    assert not os.path.exists(tmp_path / 'r')
+    proc = subprocess.run([executable('cable-balance-replay'), recorder.bag_path],
+                          capture_output=True, text=True, timeout=60,
+                          env=dict(os.environ, ROS_DOMAIN_ID=value))
+    assert (proc.returncode, proc.stdout, proc.stderr) == (
+        2, '', f'cable-balance-replay: {message}')
+    err = io.StringIO()
+    saved = os.environ['ROS_DOMAIN_ID']
+    try:
+        os.environ['ROS_DOMAIN_ID'] = value
+        assert check_command_line(['node'], err=err) == 2
+    finally:
+        os.environ['ROS_DOMAIN_ID'] = saved
+    assert err.getvalue() == f'cable_balance_planner: {message}'

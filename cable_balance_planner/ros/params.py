@@ -212,13 +212,13 @@ def check_domain_id(environ=None):
     Raises
     ------
     ValueError
-        ``ROS_DOMAIN_ID must be an integer from 0 to 232, got '300'``.
+        ``ROS_DOMAIN_ID must be an integer from 0 to 232 (the DDS port range), got '300'``.
 
     """
     value = (os.environ if environ is None else environ).get('ROS_DOMAIN_ID', '').strip()
     if value and (not value.isdigit() or int(value) > MAX_DOMAIN_ID):
-        raise ValueError(f'ROS_DOMAIN_ID must be an integer from 0 to {MAX_DOMAIN_ID}, got '
-                         f'{value!r}')
+        raise ValueError(f'ROS_DOMAIN_ID must be an integer from 0 to {MAX_DOMAIN_ID} (the '
+                         f'DDS port range), got {value!r}')
 
 
 def ros_argument_files(argv):
