@@ -48,8 +48,8 @@ def test_ros2_run_executables_exist():
 def test_planner_node_starts_from_lib_with_the_installed_config():
     prefix = get_package_prefix(PACKAGE)
     config = os.path.join(get_package_share_directory(PACKAGE), 'config', 'robot.yaml')
-    node = NodeProcess('--params-file', config, '-p', 'record:=false', '-r',
-                       '__ns:=/layout_test',
+    # no namespace: the shipped file's header 'cable_balance_planner:' names the root node
+    node = NodeProcess('--params-file', config, '-p', 'record:=false',
                        command=os.path.join(prefix, 'lib', PACKAGE, 'planner_node'))
     try:
         assert node.wait_for_output('ready'), node.output()

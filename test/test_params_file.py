@@ -164,6 +164,16 @@ def test_namespaced_node_reads_its_own_section():
         ['a.yaml'], '/robot1/cable_balance_planner')
 
 
+def test_namespaced_node_refuses_a_file_without_its_section(tmp_path):
+    """Without the check, rclpy would apply nothing of it, silently; the node exits 2."""
+    path = _write(tmp_path, 'cable_balance_planner:\n  ros__parameters:\n    robot: {mass: 4.0}\n')
+    node = _node(path, tmp_path, '-r', '__ns:=/robot1')
+    assert (node.returncode, node.stderr) == (
+        2, f'cable_balance_planner: error: config {path} must hold '
+           "'/robot1/cable_balance_planner: ros__parameters: ...' (or the header '/**:'): the "
+           'node runs as /robot1/cable_balance_planner\n')
+
+
 def test_floats_as_rcl_reads_them():
     text = ('/**:\n  ros__parameters:\n    solver: {tol: 1e-4, bc_tol: 1.0e-9, kkt_tol: 2E-6}\n'
             '    robot: {counterweight_max: .inf, min_tension: -.inf}\n')

@@ -256,6 +256,9 @@ def params_from_yaml_text(text, name='parameters', node=f'/{NODE_NAME}'):
         raise ValueError(f'config {name} is not valid YAML: {_yaml_error(error)}') from None
     sections = list(_sections(document, node)) if isinstance(document, dict) else []
     if not sections or not all(isinstance(p, dict) for p in sections):
+        if node != f'/{NODE_NAME}':     # a node in a namespace: rclpy would ignore the file
+            raise ValueError(f"config {name} must hold '{node}: ros__parameters: ...' (or "
+                             f"the header '/**:'): the node runs as {node}")
         raise ValueError(f"config {name} must hold '{NODE_NAME}: ros__parameters: ...' "
                          f"(or the header '/{NODE_NAME}:' or '/**:')")
     params = {}
