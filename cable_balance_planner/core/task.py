@@ -34,14 +34,13 @@ from .bvp import SolverOptions
 from .pmp import CanonicalSystem
 from .planner import check_request, plan
 from .report import summary
-from .result import Trajectory
+from .result import QUADRATURE_POINTS, Trajectory
 from .robot import paper_robot
 
 # Bounded Newton method of `minimise_total`:
-# forward-difference step of the Hessian estimate, kg,
-HESSIAN_STEP = 1e-2
-# the method has converged when the next bounded Newton step is shorter than this, kg,
-MASS_TOL = 1e-5
+# the method has converged when the next bounded Newton step is shorter than this, kg
+# (the steps shrink superlinearly: the error of the masses is then far below it),
+MASS_TOL = 1e-4
 # largest number of Newton steps and of step halvings per step,
 NEWTON_ITERATIONS = 30
 BACKTRACKS = 6
@@ -136,10 +135,49 @@ class MoveSolver:
         self.progress = progress
         self.solves = 0
         self.rounds = 0
+        self._deferred = []
+
+    def submit(self, jobs):
+        """
+        Submit a batch of jobs to the executor; return their futures.
+
+        Parameters
+        ----------
+        jobs : list of (int, str, array_like or None)
+            (move index, mode, fixed-mode masses).
+
+        """
+        futures = [self.executor.submit(
+            solve_move, self.robot, self.moves[k], mode,
+            None if mc is None else tuple(float(m) for m in mc), self.options)
+            for k, mode, mc in jobs]
+        deferred, self._deferred = self._deferred, []
+        for jobs_, futures_ in deferred:
+            futures_.extend(self.submit(jobs_))
+        return futures
+
+    def defer(self, jobs):
+        """
+        Queue jobs behind the next batch that is submitted; return their future list.
+
+        The list fills when that batch is submitted; `gather` it after the batch.
+        """
+        futures = []
+        self._deferred.append((jobs, futures))
+        return futures
+
+    def gather(self, futures, stage=''):
+        """Wait for submitted jobs; return their results, attached, in order."""
+        results = [attach(f.result()) for f in futures]
+        self.solves += len(futures)
+        self.rounds += 1
+        if self.progress is not None:
+            self.progress(stage, len(futures), self.solves)
+        return results
 
     def run(self, jobs, stage=''):
         """
-        Solve a batch of jobs, all submitted at once.
+        Solve a batch of jobs, all submitted at once (one round).
 
         Parameters
         ----------
@@ -154,16 +192,7 @@ class MoveSolver:
             In the order of `jobs`, attached.
 
         """
-        futures = [self.executor.submit(
-            solve_move, self.robot, self.moves[k], mode,
-            None if mc is None else tuple(float(m) for m in mc), self.options)
-            for k, mode, mc in jobs]
-        results = [attach(f.result()) for f in futures]
-        self.solves += len(jobs)
-        self.rounds += 1
-        if self.progress is not None:
-            self.progress(stage, len(jobs), self.solves)
-        return results
+        return self.gather(self.submit(jobs), stage)
 
     def at_masses(self, mc_list, stage=''):
         """
@@ -239,27 +268,73 @@ def projected_gradient(g, mc, lower, upper):
     return pg
 
 
-def minimise_total(solver, starts, known=(), *, mc_max=math.inf, mass_tol=MASS_TOL):
+def path_hessian(result):
+    """
+    Return the Hessian of J in mc along the planned motion held fixed, shape (n, n).
+
+    The torques of a given motion are affine in mc (inverse dynamics, eq. 18), so along it
+    the effort is quadratic in mc with Hessian 2 integral (dtau/dmc)^T (dtau/dmc) dt
+    (Gauss-Legendre points of the solution's mesh). Re-optimising the motion for other
+    masses can only lower J, so this bounds the Hessian of J(mc) from above (typically
+    within 5-30 %): the model of the bounded Newton method of `minimise_total`.
+    """
+    from .model import RobotModel
+    xg, wg = np.polynomial.legendre.leggauss(QUADRATURE_POINTS)
+    h = np.diff(result.mesh)
+    t = (result.mesh[:-1, None] + 0.5 * h[:, None] * (xg + 1.0)).ravel()
+    w = (0.5 * h[:, None] * wg).ravel()
+    tr = result.evaluate(t)
+    A = RobotModel(result.robot).inverse_dynamics_mc(tr.X, tr.X_dot, tr.X_ddot,
+                                                     result.counterweights)
+    return 2.0 * np.einsum('m,ijm,ikm->jk', w, A, A)
+
+
+def model_minimum(results, lower, upper):
+    """
+    Minimise the sum of the moves' quadratic models around their own optima.
+
+    J_k(mc) ~ J_k* + g_k* . (mc - mc_k*) + (mc - mc_k*)^T H_k (mc - mc_k*) / 2 with H_k
+    from `path_hessian` and g_k* the sensitivity at the optimum (zero for free masses):
+    the masses that would be optimal if each move's J were quadratic.
+
+    Parameters
+    ----------
+    results : list of PlanResult
+        Successful per-move balanced plans.
+    lower, upper : ndarray, shape (n,)
+
+    Returns
+    -------
+    ndarray, shape (n,)
+
+    """
+    Hs = [path_hessian(r) for r in results]
+    H = _positive_definite(np.sum(Hs, axis=0))
+    g0 = np.sum([r.dJ_dmc - Hk @ r.counterweights for r, Hk in zip(results, Hs)], axis=0)
+    x = np.clip(np.zeros_like(g0), lower, upper)
+    return np.clip(x + _bounded_newton_step(g0 + H @ x, H, x, lower, upper), lower, upper)
+
+
+def minimise_total(solver, start, known=(), *, mc_max=math.inf, mass_tol=MASS_TOL):
     """
     Minimise the total objective J(mc) = sum_k J_k(mc) over 0 <= mc <= mc_max.
 
-    A bounded Newton method with exact gradients: the first round evaluates every starting
-    point and, around the first, the Hessian by forward differences of the gradient; the
-    best starting point (of those and `known`) starts the iteration. Each Newton step
-    solves the bound-constrained quadratic model exactly (bounded least squares on the
-    Cholesky factor), halves the step until J decreases (Armijo), and updates the model by
-    BFGS. The method stops when the next bounded step is shorter than `mass_tol`: the
-    projected gradient then vanishes to the model's precision, which is the KKT condition
-    (a mass at a bound has a gradient pointing out of the box).
+    A bounded Newton method with exact gradients (-sum mu_k(tf_k)) and the Hessian model
+    sum_k `path_hessian`, refreshed at every accepted point (it bounds the true Hessian
+    from above, so the steps rarely overshoot). Each step solves the bound-constrained
+    quadratic model exactly (bounded least squares on the Cholesky factor) and is halved
+    until J decreases (Armijo). The method stops when the next bounded step is shorter
+    than `mass_tol`: the projected gradient then vanishes to the model's precision, which
+    is the KKT condition (a mass at a bound has a gradient pointing out of the box).
 
     Parameters
     ----------
     solver : MoveSolver
         Evaluates all moves for given masses.
-    starts : list of ndarray, shape (n,)
-        Starting points (clipped to the bounds); the Hessian is estimated at the first.
+    start : ndarray, shape (n,)
+        Starting point (clipped to the bounds).
     known : sequence of (mc, J, g, results)
-        Points evaluated already (for example mc = 0 from the unbalanced comparison).
+        Points evaluated already; the best of them and `start` starts the iteration.
     mc_max : float
         Upper bound of every mass, kg.
     mass_tol : float
@@ -272,25 +347,16 @@ def minimise_total(solver, starts, known=(), *, mc_max=math.inf, mass_tol=MASS_T
     """
     n = solver.robot.n_cables
     lower, upper = np.zeros(n), np.full(n, mc_max)
-    starts = [np.clip(np.asarray(s, dtype=float), lower, upper) for s in starts]
-    base = starts[0]
-    steps = np.where(base + HESSIAN_STEP <= upper, HESSIAN_STEP, -HESSIAN_STEP)
-    probes = [base + steps[i] * np.eye(n)[i] for i in range(n)]
-    evaluated = solver.at_masses(starts + probes, 'starting points and Hessian')
-    G0 = evaluated[0][1]
-    H = np.eye(n)
-    if np.all(np.isfinite(G0)) and all(np.all(np.isfinite(e[1])) for e in evaluated[len(starts):]):
-        H = np.column_stack([(e[1] - G0) / steps[i]
-                             for i, e in enumerate(evaluated[len(starts):])])
-    H = _positive_definite(H)
-    candidates = [(mc, J, g, res) for mc, (J, g, res) in zip(starts, evaluated)]
-    candidates += [(np.asarray(mc, dtype=float), J, g, res) for mc, J, g, res in known]
+    start = np.clip(np.asarray(start, dtype=float), lower, upper)
+    J, g, results = solver.at_masses([start], 'starting point')[0]
+    candidates = [(start, J, g, results)] + [(np.asarray(c[0], dtype=float), *c[1:])
+                                             for c in known]
     mc, J, g, results = min(candidates, key=lambda c: c[1])
     if not math.isfinite(J):
-        failed = _first_failure(results)
-        return Optimum(False, f'no starting point could be solved: {failed}', mc, J, g,
-                       results, 0, math.nan)
+        return Optimum(False, f'the starting point could not be solved: '
+                       f'{_first_failure(results)}', mc, J, g, results, 0, math.nan)
     message = ''
+    H = _positive_definite(np.sum([path_hessian(r) for r in results], axis=0))
     for iteration in range(1, NEWTON_ITERATIONS + 1):
         d = _bounded_newton_step(g, H, mc, lower, upper)
         if np.max(np.abs(d)) < mass_tol:
@@ -298,7 +364,7 @@ def minimise_total(solver, starts, known=(), *, mc_max=math.inf, mass_tol=MASS_T
                        f'{np.max(np.abs(d)):.1e} kg')
             break
         accepted = False
-        for halving in range(BACKTRACKS + 1):
+        for _ in range(BACKTRACKS + 1):
             trial = np.clip(mc + d, lower, upper)
             J_new, g_new, res_new = solver.at_masses([trial], f'Newton step {iteration}')[0]
             pg, pg_new = (np.linalg.norm(projected_gradient(v, x, lower, upper))
@@ -311,13 +377,16 @@ def minimise_total(solver, starts, known=(), *, mc_max=math.inf, mass_tol=MASS_T
             if np.max(np.abs(d)) < mass_tol:
                 break
         if not accepted:
-            message = (f'converged after {iteration - 1} Newton steps: no step of at least '
-                       f'{mass_tol:g} kg decreases J further')
-            break
-        s, y = trial - mc, g_new - g
-        if s @ y > 1e-12 * np.linalg.norm(s) * np.linalg.norm(y):
-            Hs = H @ s
-            H = _positive_definite(H + np.outer(y, y) / (y @ s) - np.outer(Hs, Hs) / (s @ Hs))
+            pg = projected_gradient(g, mc, lower, upper)
+            return Optimum(False, f'no convergence: after {iteration - 1} Newton steps no '
+                           f'step decreases J (next step {np.max(np.abs(2.0 * d)):.2g} kg); '
+                           f'{_jump(results, res_new, trial - mc)}', mc, J, g, results,
+                           iteration - 1, float(np.max(np.abs(pg))))
+        s_, y_ = trial - mc, g_new - g
+        if s_ @ y_ > 1e-12 * np.linalg.norm(s_) * np.linalg.norm(y_):
+            Hs = H @ s_      # BFGS: the secant corrects the upper-bound model
+            H = _positive_definite(H + np.outer(y_, y_) / (y_ @ s_)
+                                   - np.outer(Hs, Hs) / (s_ @ Hs))
         mc, J, g, results = trial, J_new, g_new, res_new
     else:
         pg = projected_gradient(g, mc, lower, upper)
@@ -327,6 +396,18 @@ def minimise_total(solver, starts, known=(), *, mc_max=math.inf, mass_tol=MASS_T
     active = [int(i) for i in np.flatnonzero((mc <= lower) | (mc >= upper))]
     return Optimum(True, message, mc, J, g, results, iteration - 1,
                    float(np.max(np.abs(pg))), active)
+
+
+def _jump(results, trial_results, step):
+    """Name the move whose J rose most above its linear prediction along `step`."""
+    excess = [(r_new.objective - r.objective - float(r.dJ_dmc @ step)) / max(r.objective, 1e-12)
+              if r_new.success else math.inf for r, r_new in zip(results, trial_results)]
+    k = int(np.argmax(excess))
+    r = trial_results[k]
+    if not r.success:
+        return f'move {k + 1} failed there ({r.status}): {r.message}'
+    return (f'move {k + 1} jumps to another solution there (J {results[k].objective:.6g} -> '
+            f'{r.objective:.6g}, {results[k].nodes} -> {r.nodes} nodes)')
 
 
 def _first_failure(results):
@@ -602,6 +683,11 @@ def solve_task(solver, mode, mc=None, *, compare=True, cycle=False):
     """
     Plan the moves of `solver` with one set of masses; see `plan_task`.
 
+    Balanced mode: round 1 solves every move balanced (its own optimum); `minimise_total`
+    starts from the minimum of their quadratic models (`model_minimum`). The unbalanced
+    solves, needed only for the comparison, are queued behind the first Newton round so
+    that they fill the executor's idle workers.
+
     Parameters
     ----------
     solver : MoveSolver
@@ -620,38 +706,39 @@ def solve_task(solver, mode, mc=None, *, compare=True, cycle=False):
     t0 = time.perf_counter()
     robot, moves = solver.robot, solver.moves
     K, n = len(moves), robot.n_cables
-    balanced = mode == 'balanced'
-    jobs = []
-    if compare or balanced:
-        jobs += [(k, 'balanced', None) for k in range(K)] + [(k, 'fixed', np.zeros(n))
-                                                             for k in range(K)]
-    if not balanced:
-        jobs += [(k, 'fixed', mc) for k in range(K)]
-    first = solver.run(jobs, 'per-move optima and unbalanced' if jobs[0][1] == 'balanced'
-                       else 'moves')
-    optimal, unbalanced = (first[:K], first[K:2 * K]) if len(first) > K else ([], [])
+    zeros = np.zeros(n)
     waypoints = np.array([moves[0].start] + [m.goal for m in moves])
     times = np.array([m.final_time for m in moves])
     out = TaskResult(success=False, status='', message='', mode=mode, cycle=cycle,
                      waypoints=waypoints, times=times, robot=robot,
                      counterweights=None if mc is None else np.array(mc, dtype=float),
-                     moves=[], per_move_optimal=optimal)
-    if balanced and K == 1:
-        # one move: its own optimum is the task's (exactly plan()'s result)
-        final, iterations, kkt, message = optimal, 0, 0.0, optimal[0].message
-        out.counterweights = optimal[0].counterweights
-        out.active_bounds = list(optimal[0].active_bounds)
-        converged = True
-    elif balanced:
-        found = _balance(solver, optimal, unbalanced)
-        final, iterations, kkt, message = (found.results, found.iterations,
-                                           found.kkt_residual, found.message)
-        out.counterweights, out.active_bounds = found.counterweights, found.active_bounds
-        converged = found.success
+                     moves=[])
+    optimal, unbalanced, converged, message = [], [], True, ''
+    if mode == 'fixed':
+        jobs = [(k, 'fixed', mc) for k in range(K)]
+        if compare:
+            jobs += [(k, 'balanced', None) for k in range(K)]
+            if np.any(mc):
+                jobs += [(k, 'fixed', zeros) for k in range(K)]
+        results = solver.run(jobs, 'moves' if len(jobs) == K else 'moves and comparisons')
+        final, optimal = results[:K], results[K:2 * K]
+        unbalanced = results[2 * K:] or (final if compare else [])
     else:
-        final, iterations, kkt, message, converged = first[-K:], 0, math.nan, '', True
-    out.moves, out.iterations, out.kkt_residual = final, iterations, kkt
-    out.solves = solver.solves
+        optimal = solver.run([(k, 'balanced', None) for k in range(K)], 'per-move optima')
+        if K == 1:
+            # one move: its own optimum is the task's (exactly plan()'s result)
+            final, message = optimal, optimal[0].message
+            out.counterweights = optimal[0].counterweights
+            out.active_bounds = list(optimal[0].active_bounds)
+            unbalanced = solver.run([(0, 'fixed', zeros)], 'unbalanced')
+        else:
+            found, unbalanced = _balance(solver, optimal)
+            final, message, converged = found.results, found.message, found.success
+            out.counterweights, out.active_bounds = found.counterweights, found.active_bounds
+            out.iterations, out.kkt_residual = found.iterations, found.kkt_residual
+    out.moves, out.per_move_optimal, out.solves = final, optimal, solver.solves
+    if mode == 'balanced' and K == 1:
+        out.kkt_residual = 0.0
     if optimal and all(r.success for r in optimal):
         out.objective_per_move_optimal = float(sum(r.objective for r in optimal))
     if unbalanced and all(r.success for r in unbalanced):
@@ -661,11 +748,11 @@ def solve_task(solver, mode, mc=None, *, compare=True, cycle=False):
     out.objective, out.dJ_dmc = totals(final)
     failed = [k for k, r in enumerate(final) if not r.success]
     if failed:
-        r = final[failed[0]]
-        out.status = r.status
-        out.message = (f'move {failed[0] + 1} of {K} ({_fmt(moves[failed[0]].start)} -> '
-                       f'{_fmt(moves[failed[0]].goal)} m in {moves[failed[0]].final_time:g} s) '
-                       f'failed ({r.status}): {r.message}')
+        k = failed[0]
+        out.status = final[k].status
+        out.message = (f'move {k + 1} of {K} ({_fmt(moves[k].start)} -> {_fmt(moves[k].goal)} '
+                       f'm in {moves[k].final_time:g} s) failed ({final[k].status}): '
+                       f'{final[k].message}')
     elif not converged:
         out.status, out.message = 'not_converged', message
     else:
@@ -675,21 +762,16 @@ def solve_task(solver, mode, mc=None, *, compare=True, cycle=False):
     return out
 
 
-def _balance(solver, optimal, unbalanced):
-    """Run `minimise_total` from the mean and the median of the per-move optimal masses."""
-    n = solver.robot.n_cables
-    masses = np.array([r.counterweights for r in optimal if r.success])
-    if masses.size == 0:
-        masses = np.zeros((1, n))
-    starts = [np.mean(masses, axis=0)]
-    median = np.median(masses, axis=0)
-    if np.max(np.abs(median - starts[0])) > 1e-6:
-        starts.append(median)
-    known = []
-    if unbalanced:
-        J0, g0 = totals(unbalanced)
-        known.append((np.zeros(n), J0, g0, unbalanced))
-    return minimise_total(solver, starts, known, mc_max=solver.robot.counterweight_max)
+def _balance(solver, optimal):
+    """Return (`minimise_total` from `model_minimum`, the unbalanced move results)."""
+    n, K = solver.robot.n_cables, len(solver.moves)
+    lower, upper = np.zeros(n), np.full(n, solver.robot.counterweight_max)
+    solved = [r for r in optimal if r.success]
+    start = model_minimum(solved, lower, upper) if solved else np.zeros(n)
+    deferred = solver.defer([(k, 'fixed', np.zeros(n)) for k in range(K)])
+    found = minimise_total(solver, start, mc_max=solver.robot.counterweight_max)
+    unbalanced = solver.gather(deferred, 'unbalanced')
+    return found, unbalanced
 
 
 def _fmt(X):
