@@ -5,9 +5,12 @@ Nothing in this package imports rclpy.
 """
 
 from .bvp import SolverOptions
+from .design import design_counterweights, DesignResult, RandomMoves, TaskSpec
 from .planner import plan
 from .result import PlanResult, Trajectory
 from .robot import paper_robot, RobotParameters
+from .task import plan_task, TaskResult
 
 __all__ = ['plan', 'PlanResult', 'Trajectory', 'RobotParameters', 'SolverOptions',
-           'paper_robot']
+           'paper_robot', 'plan_task', 'TaskResult', 'design_counterweights', 'DesignResult',
+           'TaskSpec', 'RandomMoves']
