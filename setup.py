@@ -13,6 +13,7 @@ EXECUTABLES = {
     'cable-balance-plan': ('plan', 'cable_balance_planner.cli:main_entry'),
     'cable-balance-planner': ('planner_node', 'cable_balance_planner.ros.node:main_entry'),
     'cable-balance-replay': ('replay', 'cable_balance_planner.ros.replay:main_entry'),
+    'cable-balance-design': ('design', 'cable_balance_planner.design_cli:main_entry'),
 }
 
 # `pip install` ignores setup.cfg's install_scripts, so `ros2 run` (which looks in
@@ -63,6 +64,8 @@ setup(
                  # independent readers of the recordings (test/test_recorder.py)
                  'mcap-ros2-support', 'rosbags'],
         'plot': ['matplotlib>=3.5'],
+        # a Dask cluster as the executor of design_counterweights / plan_task
+        'distributed': ['dask[distributed]'],
     },
     zip_safe=True,
     maintainer='cable_balance_planner developers',

@@ -45,7 +45,7 @@ from .task import check_task, Move, MoveSolver, solve_move, solve_task, totals
 # Default half-width (kg) and number of points of the scan of the total J along each mass
 # axis around the recommended masses (the figure of `cable-balance-design --plot`).
 SCAN_HALF_WIDTH = 0.5
-SCAN_POINTS = 9
+SCAN_POINTS = 5
 # Rejection sampling of random points: largest number of draws per accepted point.
 MAX_DRAWS = 1000
 
@@ -544,7 +544,7 @@ def design_counterweights(tasks=(), random_moves=None, *, robot=None, executor=N
         if scan is not False and result.success:
             offsets = (np.linspace(-SCAN_HALF_WIDTH, SCAN_HALF_WIDTH, SCAN_POINTS)
                        if scan is True else np.asarray(scan, dtype=float))
-            scanned = mass_scan(solver, result.counterweights, offsets)
+            scanned = mass_scan(solver, result.counterweights, offsets, result.objective)
     finally:
         if own_pool and executor is not None:
             executor.shutdown()
@@ -575,9 +575,11 @@ def design_counterweights(tasks=(), random_moves=None, *, robot=None, executor=N
                                                          'objective': scanned})
 
 
-def mass_scan(solver, mc, offsets):
+def mass_scan(solver, mc, offsets, known=None):
     """
     Total J at mc + offsets[j] e_i for every mass axis i (one round of solves).
+
+    `known` is the total J at mc itself, if known (then offset 0 is not solved again).
 
     Returns
     -------
@@ -587,14 +589,16 @@ def mass_scan(solver, mc, offsets):
     """
     n, mc_max = len(mc), solver.robot.counterweight_max
     points, where = [], []
+    out = np.full((n, len(offsets)), np.nan)
     for i in range(n):
         for j, d in enumerate(offsets):
             x = np.array(mc, dtype=float)
             x[i] += d
-            if 0.0 <= x[i] <= mc_max:
+            if d == 0.0 and known is not None:
+                out[i, j] = known
+            elif 0.0 <= x[i] <= mc_max:
                 points.append(x)
                 where.append((i, j))
-    out = np.full((n, len(offsets)), np.nan)
     for (i, j), (J, _, _) in zip(where, solver.at_masses(points, 'scan along the mass axes')):
         out[i, j] = J if math.isfinite(J) else np.nan
     return out
