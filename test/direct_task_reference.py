@@ -165,4 +165,3 @@ def solve_direct_task(anchors, mass, radius, inertia, damping, gravity, moves, *
             'objectives': objectives, 'counterweights': mc,
             'message': f"{stats['return_status']} after {stats['iter_count']} iterations",
             'solve_time_s': time.perf_counter() - tic}
-

@@ -82,7 +82,7 @@ def test_design_of_20_random_moves_equals_the_direct_method(tmp_path):
 
 @pytest.fixture(scope='module')
 def small_design(tmp_path_factory):
-    """The pick-and-place cycle and two random moves, with --json and --plot."""
+    """Design the pick-and-place cycle and two random moves, with --json and --plot."""
     tmp = tmp_path_factory.mktemp('design')
     path = write(tmp, {'tasks': [CYCLE], 'workload': {
         'region': 'box', 'box': {'min': [-0.3, -0.3, 0.4], 'max': [0.3, 0.3, 1.0]},
@@ -193,7 +193,9 @@ def test_random_moves_are_seeded_and_inside_the_region():
                    'moves': 3, 'final_time': [1, 2]}},
      r'^workload: box: corner \d .* below the lowest anchor height'),
     ({'workload': {'margin': 0.8, 'moves': 3, 'final_time': [1, 2]}},
-     r"^workload: margin .* leaves no height range|^workload: margin 0.8 m leaves nothing"),
+     r'^workload: margin 0.8 m leaves no height range'),
+    ({'workload': {'margin': 0.6, 'z': [0.5, 1.0], 'moves': 3, 'final_time': [1, 2]}},
+     r"^workload: margin 0.6 m leaves nothing of the anchors' hull"),
     ({'workload': {'z': [0.5, 1.7], 'moves': 3, 'final_time': [1, 2]}},
      r'^workload: z: the upper end of the height range .* outside the workspace'),
     ({'workload': {'moves': 3, 'final_time': [0.0, 2]}},

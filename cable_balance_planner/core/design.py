@@ -105,8 +105,11 @@ def check_workload(robot, tasks=(), random_moves=None):
     Parameters
     ----------
     robot : RobotParameters
+        The robot whose workspace holds the workload.
     tasks : sequence of TaskSpec
+        The listed tasks.
     random_moves : RandomMoves, optional
+        Seeded random moves, each a one-move task ``random k``.
 
     Returns
     -------
@@ -462,7 +465,7 @@ class DesignResult:
 
     @property
     def moves(self):
-        """Number of moves of the workload."""
+        """Return the number of moves of the workload."""
         return sum(len(t.moves) for t in self.tasks)
 
 
@@ -497,6 +500,7 @@ def design_counterweights(tasks=(), random_moves=None, *, robot=None, executor=N
     Parameters
     ----------
     tasks : sequence of TaskSpec
+        The tasks of the workload.
     random_moves : RandomMoves, optional
         Seeded random moves added as one-move tasks ``random 1`` ...
     robot : RobotParameters, optional
@@ -571,8 +575,8 @@ def design_counterweights(tasks=(), random_moves=None, *, robot=None, executor=N
         iterations=result.iterations, solves=solver.solves,
         solve_time_ms=(time.perf_counter() - t0) * 1e3,
         workers=(getattr(executor, '_max_workers', 1) if own_pool else None), robot=robot,
-        task=result, scan=None if offsets is None else {'offsets': offsets,
-                                                         'objective': scanned})
+        task=result,
+        scan=None if offsets is None else {'offsets': offsets, 'objective': scanned})
 
 
 def mass_scan(solver, mc, offsets, known=None):

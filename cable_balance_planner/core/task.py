@@ -31,8 +31,8 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from .bvp import SolverOptions
-from .pmp import CanonicalSystem
 from .planner import check_request, plan
+from .pmp import CanonicalSystem
 from .report import summary
 from .result import QUADRATURE_POINTS, Trajectory
 from .robot import paper_robot
@@ -86,8 +86,11 @@ def solve_move(robot, move, mode, counterweights, options):
     Parameters
     ----------
     robot : RobotParameters
+        The robot.
     move : Move
+        Start, goal and motion time.
     mode : {'balanced', 'fixed'}
+        As for `plan`.
     counterweights : tuple of float or None
         Fixed mode: the masses, kg.
     options : dict
@@ -302,6 +305,7 @@ def model_minimum(results, lower, upper):
     results : list of PlanResult
         Successful per-move balanced plans.
     lower, upper : ndarray, shape (n,)
+        Bounds of the masses, kg.
 
     Returns
     -------
@@ -424,11 +428,13 @@ def check_task(robot, waypoints, times, cycle=False):
     Parameters
     ----------
     robot : RobotParameters
+        The robot whose workspace must hold the waypoints.
     waypoints : array_like, shape (K + 1, 3), or (K, 3) for a cycle
         Rest positions, m. A cycle returns to waypoints[0] after the last one.
     times : array_like, shape (K,)
         Motion time of each move, s.
     cycle : bool
+        Whether the task returns to waypoints[0].
 
     Returns
     -------
@@ -691,10 +697,13 @@ def solve_task(solver, mode, mc=None, *, compare=True, cycle=False):
     Parameters
     ----------
     solver : MoveSolver
+        The moves, the robot and the executor.
     mode : {'balanced', 'fixed'}
+        As for `plan_task`.
     mc : ndarray, shape (n,), optional
         Fixed-mode masses.
     compare : bool
+        Fixed mode: also the unbalanced and the per-move optimal plans.
     cycle : bool
         Only recorded in the result.
 
@@ -785,6 +794,7 @@ def task_summary(result, samples=None):
     Parameters
     ----------
     result : TaskResult
+        The task.
     samples : int, optional
         Also give each move its trajectory with this many uniform samples.
 
