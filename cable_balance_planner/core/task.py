@@ -604,9 +604,11 @@ def concatenate(trajectories, offsets):
     Returns
     -------
     Trajectory
-        The first sample of each move after the first is dropped (it repeats the last one
-        of the move before); the velocities (X_dot, beta_dot, L_dot) at the ends of every
-        move are exactly 0.
+        The first sample of each move after the first is dropped (it repeats the position
+        of the last one of the move before), so the sample at a waypoint is the end of the
+        move that arrives there: the accelerations and torques jump at a waypoint (the
+        next move starts from rest with accelerations of its own). The velocities (X_dot,
+        beta_dot, L_dot) at the ends of every move are exactly 0.
 
     """
     names = Trajectory.__dataclass_fields__

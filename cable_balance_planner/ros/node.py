@@ -58,7 +58,7 @@ from std_msgs.msg import Float64MultiArray, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from . import messages
+from . import messages, task_messages
 from .params import declare_parameters, ParameterGuard
 from ..core.config import NODE_NAME
 from ..core.planner import compare_unbalanced, plan
@@ -261,6 +261,8 @@ class PlannerNode(Node):
         self.get_logger().info('ready')
 
     def _serve(self, request):
+        if request.topic == 'plan_request' and task_messages.is_task_request(request.msg):
+            return task_messages.serve_task(self, request)     # K + 1 > 2 points: a task
         config = self._config
         p = config.params
         try:
