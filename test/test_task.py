@@ -239,3 +239,56 @@ def test_task_json(balanced):
 def test_bad_tasks(waypoints, times, kwargs, match):
     with pytest.raises(ValueError, match=match):
         plan_task(waypoints, times, **kwargs)
+
+
+def frozen_path_cost(result, mc, points=4001):
+    """Effort of `result`'s motion with the masses mc: inverse dynamics of the NumPy model."""
+    import numpy_model as ref
+    robot = result.robot
+    t = np.linspace(0.0, result.final_time, points)
+    tr = result.evaluate(t)
+    tau = []
+    for k in range(t.size):
+        M_t, N_t, G_t, J = ref.matrices(tr.X[:, k], tr.X_dot[:, k], mc, robot)
+        tau.append(np.linalg.solve(J.T, -(M_t @ tr.X_ddot[:, k] + N_t + G_t)))
+    f = np.sum(np.square(tau), axis=1)
+    h = t[1] - t[0]
+    return float(h / 3.0 * (f[0] + f[-1] + 4.0 * f[1:-1:2].sum() + 2.0 * f[2:-1:2].sum()))
+
+
+def test_frozen_path_bound_is_the_effort_of_the_old_motion():
+    """The bound of repair(): quadratic in mc along a motion held fixed, above the optimum."""
+    from cable_balance_planner.core.task import frozen_path_bound, path_hessian
+    waypoints, times, _ = TASKS['random_a']
+    mc0, mc1 = np.array([1.0, 1.5, 2.0]), np.array([1.4, 1.2, 2.5])
+    old = plan(waypoints[0], waypoints[1], times[0], mode='fixed', counterweights=mc0,
+               compare=False, tol=1e-7, **OPTIONS)
+    new = plan(waypoints[0], waypoints[1], times[0], mode='fixed', counterweights=mc1,
+               compare=False, tol=1e-7, **OPTIONS)
+    bound = frozen_path_bound(old, path_hessian(old), mc1)
+    assert bound == pytest.approx(frozen_path_cost(old, mc1), rel=1e-6)
+    assert frozen_path_bound(old, path_hessian(old), mc0) == old.objective
+    assert new.objective < bound
+    # the optimum lies below it by a second-order amount only
+    assert bound - new.objective < 0.05 * (bound - old.objective - old.dJ_dmc @ (mc1 - mc0))
+
+
+def test_repair_replaces_a_worse_extremal():
+    """A long move whose fixed-mode solve can land on a costlier extremal (J ~ 4.24)."""
+    from cable_balance_planner.core.bvp import SolverOptions
+    from cable_balance_planner.core.task import (frozen_path_bound, Move, MoveSolver,
+                                                 path_hessian, repair)
+    move = Move((0.26466597296382965, 0.082799301605607, 0.9783815143598537),
+                (-0.14469789757110196, -0.3651296168272766, 1.3555765569912557),
+                1.5369431032047072)
+    near, mc = np.array([1.9221, 1.49666, 1.64226]), np.array([1.92194, 1.49639, 1.64203])
+    solver = MoveSolver(paper_robot(), [move], SolverOptions(time_budget=20.0))
+    reference = solver.run([(0, 'fixed', near)])[0]
+    first = solver.run([(0, 'fixed', mc)])[0]
+    bound = frozen_path_bound(reference, path_hessian(reference), mc)
+    assert reference.success and first.success
+    assert bound == pytest.approx(reference.objective, rel=1e-3)      # 0.4437
+    results, repaired = repair(solver, mc, [first], [(reference, path_hessian(reference))])
+    assert results[0].success
+    assert results[0].objective <= bound * (1 + 1e-6)
+    assert repaired == (1 if first.objective > bound * 1.001 else 0)

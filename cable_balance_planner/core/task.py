@@ -50,6 +50,11 @@ ARMIJO = 1e-4
 NOISE = 1e-8
 # smallest eigenvalue of the Hessian model, relative to its largest.
 EIGEN_FLOOR = 1e-8
+# A single-move solve whose J exceeds the frozen-path bound (`frozen_path_bound`) by more
+# than this (relative) has found a worse extremal; it is solved again from these initial
+# meshes (SolverOptions.initial_nodes) and the best solution is kept.
+BOUND_RTOL = 1e-3
+ALTERNATIVE_MESHES = (61, 101, 15)
 
 
 class SerialExecutor(Executor):
@@ -146,14 +151,16 @@ class MoveSolver:
 
         Parameters
         ----------
-        jobs : list of (int, str, array_like or None)
-            (move index, mode, fixed-mode masses).
+        jobs : list of (int, str, array_like or None[, dict])
+            (move index, mode, fixed-mode masses[, solver options that differ]).
 
         """
-        futures = [self.executor.submit(
-            solve_move, self.robot, self.moves[k], mode,
-            None if mc is None else tuple(float(m) for m in mc), self.options)
-            for k, mode, mc in jobs]
+        futures = []
+        for k, mode, mc, *changes in jobs:
+            futures.append(self.executor.submit(
+                solve_move, self.robot, self.moves[k], mode,
+                None if mc is None else tuple(float(m) for m in mc),
+                {**self.options, **(changes[0] if changes else {})}))
         deferred, self._deferred = self._deferred, []
         for jobs_, futures_ in deferred:
             futures_.extend(self.submit(jobs_))
@@ -292,7 +299,73 @@ def path_hessian(result):
     return 2.0 * np.einsum('m,ijm,ikm->jk', w, A, A)
 
 
-def model_minimum(results, lower, upper):
+def frozen_path_bound(result, H_path, mc):
+    """
+    Upper bound of a move's J at masses mc from a solution at other masses.
+
+    The motion of `result` is admissible for any masses, and along it the effort is the
+    quadratic J + dJ/dmc . s + s^T H_path s / 2 (s = mc - result.counterweights, exact:
+    the inverse-dynamics torques are affine in mc, and dJ/dmc = -mu(tf) is also the
+    derivative along the frozen motion). The optimum at mc can only be lower.
+    """
+    s = np.asarray(mc, dtype=float) - result.counterweights
+    return result.objective + float(result.dJ_dmc @ s) + 0.5 * float(s @ H_path @ s)
+
+
+def repair(solver, mc, results, reference, stage=''):
+    """
+    Solve again the moves whose solve at mc failed or ended above the frozen-path bound.
+
+    A fixed-mode solve can converge to another extremal of the BVP, with a higher J than
+    the motion of nearby masses gives (seen for long moves at masses far from their own
+    optimum). Such moves are solved again from the `ALTERNATIVE_MESHES`, all in one round,
+    and the best successful solution is kept.
+
+    Parameters
+    ----------
+    solver : MoveSolver
+        The moves and the executor.
+    mc : ndarray, shape (n,)
+        The masses of `results`.
+    results : list of PlanResult
+        One per move, at mc.
+    reference : list of (PlanResult, ndarray) or None
+        Per move, a solution at other masses and its `path_hessian`: the bound.
+    stage : str
+        Name of the round for the progress report.
+
+    Returns
+    -------
+    results : list of PlanResult
+    repaired : int
+        How many moves were solved again.
+
+    """
+    bounds = [math.inf] * len(results) if reference is None else [
+        frozen_path_bound(r, H, mc) for r, H in reference]
+    bad = [k for k, (r, bound) in enumerate(zip(results, bounds))
+           if not r.success or r.objective > bound + BOUND_RTOL * abs(bound)]
+    if not bad:
+        return results, 0
+    M = len(ALTERNATIVE_MESHES)
+    again = solver.run([(k, 'fixed', mc, {'initial_nodes': m}) for k in bad
+                        for m in ALTERNATIVE_MESHES], f'{stage}: {len(bad)} moves again')
+    results = list(results)
+    for i, k in enumerate(bad):
+        solved = [r for r in [results[k]] + again[i * M:(i + 1) * M] if r.success]
+        if solved:
+            results[k] = min(solved, key=lambda r: r.objective)
+    return results, len(bad)
+
+
+def _evaluate(solver, mc, reference, stage):
+    """Return (J, g, results, repaired) at mc: one round, plus repairs if needed."""
+    results = solver.at_masses([mc], stage)[0][2]
+    results, repaired = repair(solver, mc, results, reference, stage)
+    return (*totals(results), results, repaired)
+
+
+def model_minimum(results, lower, upper, Hs=None):
     """
     Minimise the sum of the moves' quadratic models around their own optima.
 
@@ -306,20 +379,23 @@ def model_minimum(results, lower, upper):
         Successful per-move balanced plans.
     lower, upper : ndarray, shape (n,)
         Bounds of the masses, kg.
+    Hs : list of ndarray, optional
+        The `path_hessian` of each result (computed if not given).
 
     Returns
     -------
     ndarray, shape (n,)
 
     """
-    Hs = [path_hessian(r) for r in results]
+    Hs = [path_hessian(r) for r in results] if Hs is None else Hs
     H = _positive_definite(np.sum(Hs, axis=0))
     g0 = np.sum([r.dJ_dmc - Hk @ r.counterweights for r, Hk in zip(results, Hs)], axis=0)
     x = np.clip(np.zeros_like(g0), lower, upper)
     return np.clip(x + _bounded_newton_step(g0 + H @ x, H, x, lower, upper), lower, upper)
 
 
-def minimise_total(solver, start, known=(), *, mc_max=math.inf, mass_tol=MASS_TOL):
+def minimise_total(solver, start, known=(), *, reference=None, mc_max=math.inf,
+                   mass_tol=MASS_TOL):
     """
     Minimise the total objective J(mc) = sum_k J_k(mc) over 0 <= mc <= mc_max.
 
@@ -339,6 +415,10 @@ def minimise_total(solver, start, known=(), *, mc_max=math.inf, mass_tol=MASS_TO
         Starting point (clipped to the bounds).
     known : sequence of (mc, J, g, results)
         Points evaluated already; the best of them and `start` starts the iteration.
+    reference : list of (PlanResult, ndarray), optional
+        Per move, a solution and its `path_hessian` (for example its own optimum): the
+        frozen-path bound that the solves at the starting point must keep (`repair`).
+        The iterates are checked against the bound from the last accepted point.
     mc_max : float
         Upper bound of every mass, kg.
     mass_tol : float
@@ -352,7 +432,7 @@ def minimise_total(solver, start, known=(), *, mc_max=math.inf, mass_tol=MASS_TO
     n = solver.robot.n_cables
     lower, upper = np.zeros(n), np.full(n, mc_max)
     start = np.clip(np.asarray(start, dtype=float), lower, upper)
-    J, g, results = solver.at_masses([start], 'starting point')[0]
+    J, g, results, repaired = _evaluate(solver, start, reference, 'starting point')
     candidates = [(start, J, g, results)] + [(np.asarray(c[0], dtype=float), *c[1:])
                                              for c in known]
     mc, J, g, results = min(candidates, key=lambda c: c[1])
@@ -360,17 +440,23 @@ def minimise_total(solver, start, known=(), *, mc_max=math.inf, mass_tol=MASS_TO
         return Optimum(False, f'the starting point could not be solved: '
                        f'{_first_failure(results)}', mc, J, g, results, 0, math.nan)
     message = ''
-    H = _positive_definite(np.sum([path_hessian(r) for r in results], axis=0))
+    Hs = [path_hessian(r) for r in results]
+    H = _positive_definite(np.sum(Hs, axis=0))
     for iteration in range(1, NEWTON_ITERATIONS + 1):
         d = _bounded_newton_step(g, H, mc, lower, upper)
         if np.max(np.abs(d)) < mass_tol:
             message = (f'converged after {iteration - 1} Newton steps: the next step is '
                        f'{np.max(np.abs(d)):.1e} kg')
+            if repaired:
+                message += (f'; {repaired} single-move solves were repeated from other '
+                            'initial meshes (another extremal above the frozen-path bound)')
             break
         accepted = False
         for _ in range(BACKTRACKS + 1):
             trial = np.clip(mc + d, lower, upper)
-            J_new, g_new, res_new = solver.at_masses([trial], f'Newton step {iteration}')[0]
+            J_new, g_new, res_new, count = _evaluate(solver, trial, list(zip(results, Hs)),
+                                                     f'Newton step {iteration}')
+            repaired += count
             pg, pg_new = (np.linalg.norm(projected_gradient(v, x, lower, upper))
                           for v, x in ((g, mc), (g_new, trial)))
             if math.isfinite(J_new) and (J_new <= J + ARMIJO * float(g @ (trial - mc)) or (
@@ -392,6 +478,7 @@ def minimise_total(solver, start, known=(), *, mc_max=math.inf, mass_tol=MASS_TO
             H = _positive_definite(H + np.outer(y_, y_) / (y_ @ s_)
                                    - np.outer(Hs, Hs) / (s_ @ Hs))
         mc, J, g, results = trial, J_new, g_new, res_new
+        Hs = [path_hessian(r) for r in results]
     else:
         pg = projected_gradient(g, mc, lower, upper)
         return Optimum(False, f'no convergence in {NEWTON_ITERATIONS} Newton steps',
@@ -778,9 +865,12 @@ def _balance(solver, optimal):
     n, K = solver.robot.n_cables, len(solver.moves)
     lower, upper = np.zeros(n), np.full(n, solver.robot.counterweight_max)
     solved = [r for r in optimal if r.success]
-    start = model_minimum(solved, lower, upper) if solved else np.zeros(n)
+    Hs = [path_hessian(r) for r in solved]
+    start = model_minimum(solved, lower, upper, Hs) if solved else np.zeros(n)
+    reference = list(zip(solved, Hs)) if len(solved) == K else None
     deferred = solver.defer([(k, 'fixed', np.zeros(n)) for k in range(K)])
-    found = minimise_total(solver, start, mc_max=solver.robot.counterweight_max)
+    found = minimise_total(solver, start, reference=reference,
+                           mc_max=solver.robot.counterweight_max)
     unbalanced = solver.gather(deferred, 'unbalanced')
     return found, unbalanced
 
