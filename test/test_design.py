@@ -18,6 +18,7 @@ from cable_balance_planner.core.robot import paper_robot, RobotParameters
 from direct_task_reference import solve_direct_task
 import numpy as np
 from numpy.testing import assert_allclose
+from planner_client import check_installed_copy
 import pytest
 import yaml
 
@@ -32,8 +33,9 @@ TASK_KEYS = {'name', 'cycle', 'waypoints', 'times', 'objective', 'objective_unba
              'moves'}
 
 
-def run(*args, timeout=300):
-    return subprocess.run([DESIGN, *map(str, args)], capture_output=True, text=True,
+def run(*args, timeout=300, command=DESIGN):
+    check_installed_copy()
+    return subprocess.run([command, *map(str, args)], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -250,3 +252,16 @@ def test_bad_workers_and_robot(tmp_path):
                     tuple(CYCLE['times']), True)
     with pytest.raises(ValueError, match=r"^task 'pick and place': waypoints\[0\]"):
         design_counterweights([spec], robot=small, workers=1)
+
+
+def test_ros2_run_executable(tmp_path):
+    """``ros2 run cable_balance_planner design`` runs <prefix>/lib/cable_balance_planner/design."""
+    from ament_index_python.packages import get_package_prefix
+    command = os.path.join(get_package_prefix('cable_balance_planner'), 'lib',
+                           'cable_balance_planner', 'design')
+    path = write(tmp_path, {'tasks': [{'name': 'one move', 'waypoints': CYCLE['waypoints'][:2],
+                                       'times': [1.0]}]})
+    proc = run(path, '--json', '--workers', 1, command=command)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert_allclose(out['counterweights'], [0.9420, 0.0908, 2.0961], atol=1e-3)   # Path 1
