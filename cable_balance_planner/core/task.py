@@ -39,8 +39,9 @@ from .robot import paper_robot
 
 # Bounded Newton method of `minimise_total`:
 # the method has converged when the next bounded Newton step is shorter than this, kg
-# (the steps shrink superlinearly: the error of the masses is then far below it),
-MASS_TOL = 1e-4
+# (the steps shrink superlinearly: the error of the masses is about that step, well below
+# the 1e-3 kg that matters for a design),
+MASS_TOL = 3e-4
 # largest number of Newton steps and of step halvings per step,
 NEWTON_ITERATIONS = 30
 BACKTRACKS = 6
