@@ -123,11 +123,7 @@ def check_workload(robot, tasks=(), random_moves=None):
 
     """
     out = []
-    names = set()
     for task in tasks:
-        if task.name in names:
-            raise ValueError(f"task '{task.name}': name: two tasks have this name")
-        names.add(task.name)
         try:
             moves = check_task(robot, task.waypoints, task.times, task.cycle)
         except ValueError as error:
@@ -137,6 +133,11 @@ def check_workload(robot, tasks=(), random_moves=None):
         for k, move in enumerate(draw_moves(robot, random_moves)):
             spec = TaskSpec(f'random {k + 1}', (move.start, move.goal), (move.final_time,))
             out.append((spec, [move]))
+    names = set()
+    for spec, _ in out:
+        if spec.name in names:
+            raise ValueError(f"task '{spec.name}': name: two tasks have this name")
+        names.add(spec.name)
     if not out:
         raise ValueError('workload: no tasks and no random moves')
     return out
@@ -537,6 +538,7 @@ def design_counterweights(tasks=(), random_moves=None, *, robot=None, executor=N
     workload = check_workload(robot, tasks, random_moves)
     moves = [m for _, task_moves in workload for m in task_moves]
     own_pool = executor is None
+    pool_size = (os.cpu_count() or 1) if workers is None else int(workers)
     if own_pool:
         # load the compiled model here first: forked workers then start with it
         solve_move(robot, moves[0], 'fixed', None, options.__dict__)
@@ -574,7 +576,7 @@ def design_counterweights(tasks=(), random_moves=None, *, robot=None, executor=N
         active_bounds=result.active_bounds, kkt_residual=result.kkt_residual,
         iterations=result.iterations, solves=solver.solves,
         solve_time_ms=(time.perf_counter() - t0) * 1e3,
-        workers=(getattr(executor, '_max_workers', 1) if own_pool else None), robot=robot,
+        workers=pool_size if own_pool else None, robot=robot,
         task=result,
         scan=None if offsets is None else {'offsets': offsets, 'objective': scanned})
 

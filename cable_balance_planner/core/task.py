@@ -22,7 +22,7 @@ of the per-move optima (each move with its own balanced masses), the lower bound
 common set of masses.
 """
 
-from concurrent.futures import Executor
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field, replace
 import math
 import time
@@ -63,7 +63,6 @@ class SerialExecutor(Executor):
 
     def submit(self, fn, /, *args, **kwargs):
         """Run ``fn(*args, **kwargs)`` now; return a completed Future."""
-        from concurrent.futures import Future
         future = Future()
         try:
             future.set_result(fn(*args, **kwargs))
@@ -543,8 +542,7 @@ def check_task(robot, waypoints, times, cycle=False):
         points.append(points[0])
     K = len(points) - 1
     if K < 1:
-        raise ValueError('waypoints must hold at least 2 points (1 for a cycle: at least 2 '
-                         f'distinct ones), got {len(waypoints) if waypoints is not None else 0}')
+        raise ValueError(f'waypoints must hold at least 2 points, got {len(points)}')
     try:
         times = np.array(times, dtype=float).reshape(-1)
     except (TypeError, ValueError):
