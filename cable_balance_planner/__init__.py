@@ -6,8 +6,8 @@ sequence of moves, `design_counterweights` for a workload); the ROS 2 node lives
 in ``cable_balance_planner.ros``.
 """
 
-from .core import (design_counterweights, paper_robot, plan, plan_task, PlanResult,
-                   RobotParameters, SolverOptions, TaskResult, Trajectory)
+from .core import (design_counterweights, fastest_time, paper_robot, plan, plan_task,
+                   PlanResult, RobotParameters, SolverOptions, TaskResult, Trajectory)
 
-__all__ = ['plan', 'PlanResult', 'Trajectory', 'RobotParameters', 'SolverOptions',
-           'paper_robot', 'plan_task', 'TaskResult', 'design_counterweights']
+__all__ = ['plan', 'fastest_time', 'PlanResult', 'Trajectory', 'RobotParameters',
+           'SolverOptions', 'paper_robot', 'plan_task', 'TaskResult', 'design_counterweights']
