@@ -65,7 +65,7 @@ from std_msgs.msg import Float64MultiArray, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from . import messages
+from . import messages, task_messages
 from .bag_format import PARAMETERS_KEY, PARAMETERS_RECORD, parameters_yaml
 from .params import check_command_line, current_values, declare_parameters, ParameterGuard
 from .recording import open_recorder, RecordingHook, RecordingThread
@@ -310,6 +310,8 @@ class PlannerNode(Node):
         self.get_logger().info('ready')
 
     def _serve(self, request):
+        if request.topic == 'plan_request' and task_messages.is_task_request(request.msg):
+            return task_messages.serve_task(self, request)     # K + 1 > 2 points: a task
         config = self._config
         p = config.params
         start, goal = request.task.waypoints
