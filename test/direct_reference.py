@@ -114,6 +114,45 @@ bounds the optimum is ``mc = (0.04026, -1.25103, 1.87938)``, ``J = 1.1746785``; 
 fixed ``mc = 0`` gives ``J = 1.3995604``.  With ``tf = 0.3 s`` and ``mc >= 0`` two masses sit
 at 0: ``mc = (0, 0, 1.71323)``, ``J = 2.6220275`` (unbounded: 1.5972929).
 
+Physical limits
+---------------
+:func:`solve_direct` takes the limits of issue 8 as inequality constraints, all off by
+default: ``min_tension <= T_i <= max_tension`` with ``T`` from eq. (15) at the forward-dynamics
+acceleration, ``|tau_i| <= max_torque_i`` and ``z >= min_height``.  The torque is piecewise
+linear, so its bounds are variable bounds at the nodes and hold exactly on the whole motion.
+The tensions are constrained at the nodes and, when an interval has ``S > 1`` RK6 substeps
+(``tf / N > 0.025 s``), at its interior substep ends (exact states of the integrator); the
+height at the nodes (variable bounds) and at the interior substep ends.  Between check points
+the continuous motion can cross a tension or floor limit by ``O(h^2)`` (2.6e-3 N on Path 1
+with ``min_tension = 5`` at ``N = 60``), so every solve is checked on a dense re-integration of
+its torques (``DirectSolution.dense``: 4x finer substeps, ``4 S N + 1`` samples) and repeated,
+warm-started, with each violated limit tightened by 1.5x its violation until the dense
+samples keep every limit to 1e-9 (at most ``_MAX_TIGHTEN`` re-solves; two solves in all on
+every case of the study below).  The returned torques then steer the model from ``start`` to
+``goal`` within the limits, so ``objective`` stays an upper bound of the continuous
+constrained optimum; the tightening costs ``multiplier x tightening``, the ``O(h^2)`` part of
+the table.  Forcing interior checks (``S = 3`` at ``tf = 1 s``) makes each interval 3x as
+expensive, the same as 3x as many intervals, which also refine the control: on Path 1 with
+``min_tension = 5``, ``N = 60, S = 3`` gives ``J / J* - 1 = 1.8e-6`` and ``N = 180, S = 1``
+1.8e-7, at the same cost, so only the substeps the accuracy rule asks for are used.
+
+Refinement study with limits (``tol=1e-10``, reference ``J*``: ``N = 480``; relative
+excess ``J / J* - 1``; the random tasks are those of ``test_limits_crosscheck.py``):
+
+REFINEMENT_TABLE
+
+The excess shrinks ~4x per halving of ``h`` (the tightening is ``O(h^2)``); at the default
+``N = 60`` it is at most REFINEMENT_MAX, well within the 1e-4 the cross-check needs, and
+positive: a feasible motion never beats the continuous optimum.
+
+The fastest feasible motion time, :func:`direct_fastest_time`, bisects on ``tf`` with the
+feasibility of this problem (IPOPT converged and the dense samples keep the limits to 1e-7),
+starting from the minimum-time NLP (``tf`` free).  A control that is piecewise linear needs
+about one interval for a sudden change (the brake after a free fall), so the discrete answer
+lies above the continuous one by up to ``~h/3``: 2.3 ms for the vertical drop of 0.8 m with
+``min_tension = 0`` (continuous answer sqrt(2 d / g) = 0.40386 s, direct 0.40620 s at
+``N = 60``).
+
 Timings
 -------
 2-core machine shared with other jobs, median of 3, paper paths 1 / 2, seconds:

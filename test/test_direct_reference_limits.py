@@ -23,6 +23,7 @@ J_PATH1 = 0.6158257598  # converged unconstrained optimum, fixed mc = 0 (module 
 # A slow move whose unconstrained optimum dives to z = -0.44 m (from a seeded search:
 # numpy.random.default_rng(5), task 4): with the floor at z = 0 it must stay above.
 FLOOR_TASK = ((-0.1988, 0.2374, 0.4542), (-0.0657, 0.1062, 0.4853), 5.1125)
+FOUR = np.array([[1.0, 1.0, 1.6], [-1.0, 1.0, 1.6], [-1.0, -1.0, 1.6], [1.0, -1.0, 1.6]])
 
 
 def path1(**kwargs):
@@ -63,9 +64,19 @@ def floor():
     return free, limited
 
 
-def numpy_robot(n_anchors=P):
+@pytest.fixture(scope='module')
+def four_cable():
+    """Balanced Path 1 on four cables: the minimum-norm torques slacken a cable."""
+    args = {'start': PATH1['start'], 'goal': PATH1['goal'],
+            'final_time': PATH1['final_time'], 'counterweights': None}
+    free = ref.solve_direct(FOUR, **ROBOT, **args)
+    limited = ref.solve_direct(FOUR, **ROBOT, **args, min_tension=0.0)
+    return free, limited
+
+
+def numpy_robot(anchors=P):
     """Return the robot as the plain namespace `numpy_model` reads (no planner package)."""
-    return SimpleNamespace(P=np.asarray(n_anchors), mass=ROBOT['mass'],
+    return SimpleNamespace(P=np.asarray(anchors), mass=ROBOT['mass'],
                            pulley_radius=ROBOT['radius'], pulley_inertia=ROBOT['inertia'],
                            damping=ROBOT['damping'], gravity=ROBOT['gravity'])
 
@@ -131,13 +142,23 @@ def test_balanced_mode_with_limits_keeps_the_mass_bounds():
     assert sol.objective >= free.objective
 
 
-@pytest.mark.parametrize('name', ['tension5', 'torque90', 'floor'])
+def test_four_cables_with_min_tension_0(four_cable):
+    free, limited = four_cable
+    assert free.success and limited.success, (free.message, limited.message)
+    assert free.dense['T'].min() < -0.5
+    assert limited.dense['T'].min() >= -1e-6
+    assert limited.objective > free.objective
+    assert np.all(limited.counterweights >= 0.0)
+
+
+@pytest.mark.parametrize('name', ['tension5', 'torque90', 'floor', 'four_cable'])
 def test_dense_samples_obey_the_independent_numpy_model(name, request):
     """The dense motion obeys the NumPy model: forward dynamics, eq. (15), eq. (18)."""
     sol = request.getfixturevalue(name)
     sol = sol[1] if isinstance(sol, tuple) else sol
     dense = sol.dense
-    robot = numpy_robot()
+    anchors = FOUR if name == 'four_cable' else P
+    robot = numpy_robot(anchors)
     for k in np.linspace(0, dense['t'].size - 1, 25).astype(int):
         X, V, A, tau = (dense[key][:, k] for key in ('X', 'X_dot', 'X_ddot', 'tau'))
         np.testing.assert_allclose(
@@ -147,10 +168,11 @@ def test_dense_samples_obey_the_independent_numpy_model(name, request):
             dense['T'][:, k], numpy_model.tensions(X, V, A, tau, sol.counterweights, robot),
             rtol=1e-9, atol=1e-8)
         # the cables' pull is what accelerates the end effector: m (X_ddot + g e_z) = -J^T T
-        _, J = numpy_model.lengths_jacobian(X, P)
+        _, J = numpy_model.lengths_jacobian(X, anchors)
         force = ROBOT['mass'] * (A + np.array([0.0, 0.0, ROBOT['gravity']]))
         np.testing.assert_allclose(force, -J.T @ dense['T'][:, k], atol=1e-8)
-    residual = ref.inverse_dynamics_residual(P, **ROBOT, counterweights=sol.counterweights,
+    residual = ref.inverse_dynamics_residual(anchors, **ROBOT,
+                                             counterweights=sol.counterweights,
                                              X=dense['X'], X_dot=dense['X_dot'],
                                              X_ddot=dense['X_ddot'], tau=dense['tau'])
     assert np.abs(residual).max() < 1e-10

@@ -74,6 +74,8 @@ def case_table():
         'path1-fixed-torque90': (PAPER, PATH1, 'fixed', {'max_torque': ('peak', 0.9)}),
         'path1-balanced-tmin5': (PAPER, PATH1, 'balanced', {'min_tension': 5.0}),
         'floor-fixed': (PAPER, FLOOR_TASK, 'fixed', {'min_height': 0.0}),
+        # the minimum-norm torques of four cables slacken cable 2 (-1.2 N, issue 8)
+        'four-path1-balanced-tmin0': (FOUR, PATH1, 'balanced', {'min_tension': 0.0}),
     }
     menus = ({'min_tension': 5.0, 'max_torque': ('peak', 0.95)},
              {'min_tension': 0.0, 'max_torque': ('peak', 0.9)})
@@ -147,7 +149,7 @@ class Cache:
         assert constrained.success, constrained.message
         robot = core_robot(anchors, limits)
         start, goal, tf = task
-        result = planner_module.plan(start, goal, tf, mode=mode, robot=robot)
+        result = planner_module.plan(start, goal, tf, mode=mode, robot=robot, compare=False)
         return {'free': free, 'oracle': constrained, 'limits': limits, 'robot': robot,
                 'result': result}
 
@@ -205,8 +207,8 @@ def test_sampled_torques_are_the_inverse_dynamics(cache, name):
     assert result.success, f'{result.status}: {result.message}'
     tr = result.evaluate(np.linspace(0.0, task[2], 200))
     mc = np.asarray(result.counterweights, dtype=float)
-    args = dict(counterweights=mc, X=np.asarray(tr.X), X_dot=np.asarray(tr.X_dot),
-                X_ddot=np.asarray(tr.X_ddot))
+    args = {'counterweights': mc, 'X': np.asarray(tr.X), 'X_dot': np.asarray(tr.X_dot),
+            'X_ddot': np.asarray(tr.X_ddot)}
     residual = ref.inverse_dynamics_residual(anchors, **robot_kwargs(), **args,
                                              tau=np.asarray(tr.tau))
     assert np.abs(residual).max() < DYNAMICS_TOL
