@@ -1198,7 +1198,7 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
                         counterweights=None, mc_lower=0.0, mc_upper=np.inf,
                         min_tension=-np.inf, max_tension=np.inf, max_torque=np.inf,
                         min_height=-np.inf, tol=1e-3, n_intervals=60, tf_guess=1.0,
-                        tf_max=30.0, max_iter=500, ipopt_tol=1e-8):
+                        tf_max=30.0, max_iter=200, ipopt_tol=1e-8):
     """
     Return the smallest motion time for which the direct problem with the limits is feasible.
 
@@ -1206,9 +1206,13 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
     re-integration violates no limit by more than 1e-7.  First a feasible time is found
     (``tf_guess``, doubled until feasible, at most ``tf_max``); then the minimum-time NLP
     (``tf`` free, objective ``tf + 1e-6 effort``) started from that solution gives a
-    candidate ``tf_mt``; ``tf_mt -+ tol / 2`` are tried, and a bisection between the largest
-    infeasible and the smallest feasible time found so far closes the bracket to ``tol``.
-    Every solve starts from the nearest feasible solution, traversed in the new time.
+    candidate ``tf_mt``; ``tf_mt + tol / 2`` is tried, then times below the smallest feasible
+    one in doubling steps (``tol``, ``2 tol``, ...) until one is infeasible (the minimum-time
+    NLP is run once more if they get below its answer: it can stop at a local minimum), and a
+    bisection between the largest infeasible and the smallest feasible time closes the
+    bracket to ``tol``.  Every solve starts from the smallest feasible solution found so far,
+    traversed in the new time; a solve that needs more than ``max_iter`` iterations counts as
+    infeasible.
 
     Parameters
     ----------
@@ -1256,18 +1260,36 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
             raise ValueError('no feasible motion time up to tf_max = %g s' % tf_max)
         else:
             lower, tf = tf, 2.0 * tf
-    mt = _solve(anchors, params, start, goal, upper, counterweights, mc_lower, mc_upper,
-                n_intervals, ipopt_tol, 'multiple_shooting', None, max_iter, limits=limits,
-                previous=best, tf_range=(max(lower, 1e-3), upper))
-    tf_mt = float(mt.t[-1]) if _feasible(mt) else np.nan
-    if np.isfinite(tf_mt):
-        for tf in (tf_mt + 0.5 * tol, tf_mt - 0.5 * tol):
-            if lower < tf < upper:
-                sol, ok = attempt(tf, best)
+
+    def min_time(previous, tf_hi):
+        mt = _solve(anchors, params, start, goal, tf_hi, counterweights, mc_lower, mc_upper,
+                    n_intervals, ipopt_tol, 'multiple_shooting', None, max_iter,
+                    limits=limits, previous=previous, tf_range=(max(lower, 1e-3), tf_hi))
+        return float(mt.t[-1]) if _feasible(mt) else np.nan
+
+    tf_mt = min_time(best, upper)
+    if lower + tol < tf_mt + 0.5 * tol < upper:
+        sol, ok = attempt(tf_mt + 0.5 * tol, best)
+        if ok:
+            best, upper = sol, tf_mt + 0.5 * tol
+    # walk down from the smallest feasible time in doubling steps until one is infeasible
+    # (the minimum-time NLP may stop at a local minimum: if the walk gets below it, the NLP
+    # is run once more from there)
+    step, restarted = tol, False
+    while upper - lower > tol:
+        tf = max(upper - step, 0.5 * (lower + upper))
+        sol, ok = attempt(tf, best)
+        if not ok:
+            lower = tf
+            break
+        best, upper, step = sol, tf, 2.0 * step
+        if not restarted and np.isfinite(tf_mt) and upper < tf_mt - tol:
+            restarted = True
+            tf_new = min_time(best, upper)
+            if lower + tol < tf_new + 0.5 * tol < upper:
+                sol, ok = attempt(tf_new + 0.5 * tol, best)
                 if ok:
-                    best, upper = sol, tf
-                else:
-                    lower = tf
+                    best, upper, step = sol, tf_new + 0.5 * tol, tol
     while upper - lower > tol:
         tf = 0.5 * (lower + upper)
         sol, ok = attempt(tf, best)

@@ -222,14 +222,18 @@ def test_the_random_cases_are_many_enough():
     assert len(paper) >= 20 and len(four) >= 10  # 10 and 5 tasks, both modes
 
 
-# (anchors, start, goal, mode, limits, tf_guess): fastest feasible motion times.
+# (anchors, start, goal, mode, limits, tf_guess): fastest feasible motion times. The direct
+# answers at N = 60 are 0.4828 s (Path 1 with slack-free cables: cable 2 would push on a
+# faster move) and 0.5948 s (Path 2 with 1.5 N m motors); tf_guess, a little above them,
+# only seeds the search (a first feasible time), which brackets the answer on its own.
 FASTEST = {
-    'path1-fixed-tmin0': (PAPER, PATH1[0], PATH1[1], 'fixed', {'min_tension': 0.0}, 0.6),
+    'path1-fixed-tmin0': (PAPER, PATH1[0], PATH1[1], 'fixed', {'min_tension': 0.0}, 0.4845),
     'path2-fixed-torque': (PAPER, (-0.4, -0.2, 0.55), (0.35, 0.05, 1.2), 'fixed',
-                           {'min_tension': 0.0, 'max_torque': 1.5}, 0.6),
+                           {'min_tension': 0.0, 'max_torque': 1.5}, 0.5965),
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', FASTEST)
 def test_fastest_time_equals_the_direct_bisection(name):
     anchors, start, goal, mode, limits, tf_guess = FASTEST[name]
