@@ -335,3 +335,19 @@ def test_slow_moves_and_the_top_of_the_workspace_converge_within_the_limits(case
         M_t, N_t, G_t, J = ref.matrices(X, V, result.mc, robot)
         # IPOPT's tolerance, 1e-6 of r m g = 0.88 N m
         assert_allclose(-J.T @ result.tau[:, k], M_t @ A + N_t + G_t, atol=1e-5)
+
+
+def test_a_given_guess_is_refined_in_its_own_basin():
+    """
+    A slow balanced task with many local minima in the masses (J from 0.001 to 0.09).
+
+    A finer mesh started from the best coarse solution stays in its basin.
+    """
+    task = ((0.0574, 0.0407, 1.2467), (0.476, -0.3475, 1.2867), 3.0888)
+    best = solve_coarse_multistart(FREE, *task)
+    single = solve_coarse(FREE, *task)
+    assert best.objective < 0.1 * single.objective             # the starts matter here
+    fine = solve_coarse(FREE, *task, guess=best, intervals=60)
+    assert fine.status == 'success' and fine.attempts[0] == 'guess: Solve_Succeeded'
+    assert fine.objective < 1.0 * best.objective                # O(h^2): lower, same basin
+    assert_allclose(fine.mc, best.mc, atol=0.3)

@@ -369,16 +369,26 @@ class _StopCallback(ca.Callback):
 
 
 @lru_cache(maxsize=32)
-def _solver(key, tol):
-    """IPOPT solver of structure `key` with tolerance `tol`, its callback and a lock."""
+def _solver(key, tol, warm=False):
+    """
+    IPOPT solver of structure `key` with tolerance `tol`, its callback and a lock.
+
+    `warm`: for a start near a solution (a given guess, a polish), a small fixed barrier
+    parameter (monotone, mu_init 1e-4) keeps IPOPT in the start's basin; the adaptive
+    strategy of a cold start may leave it in the first iterations.
+    """
     lay, nlp, _ = _problem(*key)
-    callback = _StopCallback(f'coarse_stop_{abs(hash((key, tol)))}', lay.n_x, lay.n_g,
-                             nlp['p'].shape[0])
+    callback = _StopCallback(f'coarse_stop_{abs(hash((key, tol, warm)))}', lay.n_x,
+                             lay.n_g, nlp['p'].shape[0])
     options = {'print_time': False, 'ipopt.sb': 'yes', 'ipopt.print_level': 0,
                'ipopt.max_iter': 100000, 'ipopt.tol': float(tol),
                'ipopt.acceptable_tol': max(10.0 * float(tol), 1e-6),
                'ipopt.constr_viol_tol': float(tol), 'ipopt.honor_original_bounds': 'yes',
-               'ipopt.mu_strategy': 'adaptive', 'iteration_callback': callback}
+               'iteration_callback': callback}
+    if warm:
+        options.update({'ipopt.mu_strategy': 'monotone', 'ipopt.mu_init': 1e-4})
+    else:
+        options['ipopt.mu_strategy'] = 'adaptive'
     return ca.nlpsol('coarse', 'ipopt', nlp, options), callback, threading.Lock()
 
 
@@ -399,6 +409,8 @@ def prepare(n_cables, intervals=30, *, least_violation=True, minimum_time=False,
         keys.append((n_cables, intervals, True, tension_rows, False))
     for key in keys:
         _solver(key, float(tol))
+        if not (key[2] or key[4]):
+            _solver(key, float(tol), True)      # for a given guess and the polish
 
 
 # ---------------------------------------------------------------------------------------
@@ -595,11 +607,11 @@ class _Run:
         return self.status in _CONVERGED
 
 
-def _run(task, key, x0, p, bounds, deadline, max_iter, tol):
-    """Call IPOPT on structure `key` from x0; return a _Run."""
+def _run(task, key, x0, p, bounds, deadline, max_iter, tol, warm=False):
+    """Call IPOPT on structure `key` from x0 (`warm`: near a solution); return a _Run."""
     if deadline is not None and time.perf_counter() >= deadline:
         return _Run(x0, np.zeros(_problem(*key)[0].n_g), math.nan, 'time_limit', 0)
-    solver, callback, lock = _solver(key, float(tol))
+    solver, callback, lock = _solver(key, float(tol), bool(warm))
     lbx, ubx, lbg, ubg = bounds
     with lock:                      # one IPOPT memory per cached solver: one call at a time
         callback.arm(deadline, int(max_iter))
@@ -687,10 +699,12 @@ def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30,
     the nodes.
 
     Attempts, until one converges: from `guess` (default: the minimum-jerk motion with
-    inverse-dynamics torques), then - with limits - from the solution without limits, then
-    from two lowered paths. If none converges and the robot has limits, a least-violation
-    (elastic, L1) solve decides: a violation left means 'infeasible', otherwise the
-    problem is solved from that feasible point.
+    inverse-dynamics torques; a given guess is first tried as a warm start, which keeps
+    IPOPT in its basin, then cold), then from two lowered paths. With limits, an attempt
+    that does not converge within `PROBE_ITERATIONS` iterations hands over to a
+    least-violation (elastic, L1) solve from its last iterate: a violation left means
+    'infeasible' (the worst one is named), none means its point is the constrained
+    optimum, which the original NLP polishes.
 
     Parameters
     ----------
@@ -762,8 +776,8 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
         motion = _minimum_jerk_guess(task, tf, mc0, lay.m)
     log = {'attempts': [], 'iterations': 0}
 
-    def attempt(name, run_key, x0, bnds, iterations=max_iter):
-        run = _run(task, run_key, x0, p, bnds, deadline, iterations, tol)
+    def attempt(name, run_key, x0, bnds, iterations=max_iter, warm=False):
+        run = _run(task, run_key, x0, p, bnds, deadline, iterations, tol, warm)
         log['iterations'] += run.iterations
         log['attempts'].append(f'{name}: {run.status}')
         return run
@@ -774,19 +788,21 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
         out.attempts, out.iterations = log['attempts'], log['iterations']
         return out
 
-    starts = [('guess', lambda: motion)]
+    starts = [('guess', lambda: motion, guess is not None)]
+    if guess is not None:
+        starts.append(('guess, cold start', lambda: motion, False))
     z_low = max(task.z_min, 0.0) + 0.1
     top = min(task.start[2], task.goal[2])
     for fraction in (0.5, 1.0):
         depth = fraction * (top - z_low)
         if depth > 0.05:
             starts.append((f'lowered path ({depth:.2f} m)',
-                           lambda d=depth: _lowered_guess(task, tf, mc0, lay.m, d)))
+                           lambda d=depth: _lowered_guess(task, tf, mc0, lay.m, d), False))
     first = None
-    for name, make_motion in starts:
+    for name, make_motion, warm in starts:
         x0 = task.pack(lay, make_motion(), mc0, tf)
         cap = min(max_iter, PROBE_ITERATIONS) if task.has_limits else max_iter
-        run = attempt(name, key, x0, bounds, cap)
+        run = attempt(name, key, x0, bounds, cap, warm)
         if run.converged:
             return finish(key, run, 'success', 'converged')
         first = first or run
@@ -811,7 +827,7 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
             out.message, out.violation = worst.message(), worst
             return out
         polish = attempt('from the least-violation point', key, elastic.x[:lay.i_slack],
-                         bounds)
+                         bounds, warm=True)
         if polish.converged:
             return finish(key, polish, 'success', 'converged')
         return finish(key_e, elastic, 'success', 'converged (least-violation solve)')
