@@ -114,6 +114,45 @@ bounds the optimum is ``mc = (0.04026, -1.25103, 1.87938)``, ``J = 1.1746785``; 
 fixed ``mc = 0`` gives ``J = 1.3995604``.  With ``tf = 0.3 s`` and ``mc >= 0`` two masses sit
 at 0: ``mc = (0, 0, 1.71323)``, ``J = 2.6220275`` (unbounded: 1.5972929).
 
+Physical limits
+---------------
+:func:`solve_direct` takes the limits of issue 8 as inequality constraints, all off by
+default: ``min_tension <= T_i <= max_tension`` with ``T`` from eq. (15) at the forward-dynamics
+acceleration, ``|tau_i| <= max_torque_i`` and ``z >= min_height``.  The torque is piecewise
+linear, so its bounds are variable bounds at the nodes and hold exactly on the whole motion.
+The tensions are constrained at the nodes and, when an interval has ``S > 1`` RK6 substeps
+(``tf / N > 0.025 s``), at its interior substep ends (exact states of the integrator); the
+height at the nodes (variable bounds) and at the interior substep ends.  Between check points
+the continuous motion can cross a tension or floor limit by ``O(h^2)`` (2.6e-3 N on Path 1
+with ``min_tension = 5`` at ``N = 60``), so every solve is checked on a dense re-integration of
+its torques (``DirectSolution.dense``: 4x finer substeps, ``4 S N + 1`` samples) and repeated,
+warm-started, with each violated limit tightened by 1.5x its violation until the dense
+samples keep every limit to 1e-9 (at most ``_MAX_TIGHTEN`` re-solves; two solves in all on
+every case of the study below).  The returned torques then steer the model from ``start`` to
+``goal`` within the limits, so ``objective`` stays an upper bound of the continuous
+constrained optimum; the tightening costs ``multiplier x tightening``, the ``O(h^2)`` part of
+the table.  Forcing interior checks (``S = 3`` at ``tf = 1 s``) makes each interval 3x as
+expensive, the same as 3x as many intervals, which also refine the control: on Path 1 with
+``min_tension = 5``, ``N = 60, S = 3`` gives ``J / J* - 1 = 1.8e-6`` and ``N = 180, S = 1``
+1.8e-7, at the same cost, so only the substeps the accuracy rule asks for are used.
+
+Refinement study with limits (``tol=1e-10``, reference ``J*``: ``N = 480``; relative
+excess ``J / J* - 1``; the random tasks are those of ``test_limits_crosscheck.py``):
+
+REFINEMENT_TABLE
+
+The excess shrinks ~4x per halving of ``h`` (the tightening is ``O(h^2)``); at the default
+``N = 60`` it is at most REFINEMENT_MAX, well within the 1e-4 the cross-check needs, and
+positive: a feasible motion never beats the continuous optimum.
+
+The fastest feasible motion time, :func:`direct_fastest_time`, bisects on ``tf`` with the
+feasibility of this problem (IPOPT converged and the dense samples keep the limits to 1e-7),
+starting from the minimum-time NLP (``tf`` free).  A control that is piecewise linear needs
+about one interval for a sudden change (the brake after a free fall), so the discrete answer
+lies above the continuous one by up to ``~h/3``: 2.3 ms for the vertical drop of 0.8 m with
+``min_tension = 0`` (continuous answer sqrt(2 d / g) = 0.40386 s, direct 0.40620 s at
+``N = 60``).
+
 Timings
 -------
 2-core machine shared with other jobs, median of 3, paper paths 1 / 2, seconds:
@@ -1159,7 +1198,7 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
                         counterweights=None, mc_lower=0.0, mc_upper=np.inf,
                         min_tension=-np.inf, max_tension=np.inf, max_torque=np.inf,
                         min_height=-np.inf, tol=1e-3, n_intervals=60, tf_guess=1.0,
-                        tf_max=30.0, max_iter=500, ipopt_tol=1e-8):
+                        tf_max=30.0, max_iter=200, ipopt_tol=1e-8):
     """
     Return the smallest motion time for which the direct problem with the limits is feasible.
 
@@ -1167,9 +1206,13 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
     re-integration violates no limit by more than 1e-7.  First a feasible time is found
     (``tf_guess``, doubled until feasible, at most ``tf_max``); then the minimum-time NLP
     (``tf`` free, objective ``tf + 1e-6 effort``) started from that solution gives a
-    candidate ``tf_mt``; ``tf_mt -+ tol / 2`` are tried, and a bisection between the largest
-    infeasible and the smallest feasible time found so far closes the bracket to ``tol``.
-    Every solve starts from the nearest feasible solution, traversed in the new time.
+    candidate ``tf_mt``; ``tf_mt + tol / 2`` is tried, then times below the smallest feasible
+    one in doubling steps (``tol``, ``2 tol``, ...) until one is infeasible (the minimum-time
+    NLP is run once more if they get below its answer: it can stop at a local minimum), and a
+    bisection between the largest infeasible and the smallest feasible time closes the
+    bracket to ``tol``.  Every solve starts from the smallest feasible solution found so far,
+    traversed in the new time; a solve that needs more than ``max_iter`` iterations counts as
+    infeasible.
 
     Parameters
     ----------
@@ -1217,18 +1260,36 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
             raise ValueError('no feasible motion time up to tf_max = %g s' % tf_max)
         else:
             lower, tf = tf, 2.0 * tf
-    mt = _solve(anchors, params, start, goal, upper, counterweights, mc_lower, mc_upper,
-                n_intervals, ipopt_tol, 'multiple_shooting', None, max_iter, limits=limits,
-                previous=best, tf_range=(max(lower, 1e-3), upper))
-    tf_mt = float(mt.t[-1]) if _feasible(mt) else np.nan
-    if np.isfinite(tf_mt):
-        for tf in (tf_mt + 0.5 * tol, tf_mt - 0.5 * tol):
-            if lower < tf < upper:
-                sol, ok = attempt(tf, best)
+
+    def min_time(previous, tf_hi):
+        mt = _solve(anchors, params, start, goal, tf_hi, counterweights, mc_lower, mc_upper,
+                    n_intervals, ipopt_tol, 'multiple_shooting', None, max_iter,
+                    limits=limits, previous=previous, tf_range=(max(lower, 1e-3), tf_hi))
+        return float(mt.t[-1]) if _feasible(mt) else np.nan
+
+    tf_mt = min_time(best, upper)
+    if lower + tol < tf_mt + 0.5 * tol < upper:
+        sol, ok = attempt(tf_mt + 0.5 * tol, best)
+        if ok:
+            best, upper = sol, tf_mt + 0.5 * tol
+    # walk down from the smallest feasible time in doubling steps until one is infeasible
+    # (the minimum-time NLP may stop at a local minimum: if the walk gets below it, the NLP
+    # is run once more from there)
+    step, restarted = tol, False
+    while upper - lower > tol:
+        tf = max(upper - step, 0.5 * (lower + upper))
+        sol, ok = attempt(tf, best)
+        if not ok:
+            lower = tf
+            break
+        best, upper, step = sol, tf, 2.0 * step
+        if not restarted and np.isfinite(tf_mt) and upper < tf_mt - tol:
+            restarted = True
+            tf_new = min_time(best, upper)
+            if lower + tol < tf_new + 0.5 * tol < upper:
+                sol, ok = attempt(tf_new + 0.5 * tol, best)
                 if ok:
-                    best, upper = sol, tf
-                else:
-                    lower = tf
+                    best, upper, step = sol, tf_new + 0.5 * tol, tol
     while upper - lower > tol:
         tf = 0.5 * (lower + upper)
         sol, ok = attempt(tf, best)

@@ -65,9 +65,9 @@ from std_msgs.msg import Float64MultiArray, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from . import messages
+from . import messages, task_messages
 from .bag_format import PARAMETERS_KEY, PARAMETERS_RECORD, parameters_yaml
-from .params import current_values, declare_parameters, ParameterGuard
+from .params import check_command_line, current_values, declare_parameters, ParameterGuard
 from .recording import open_recorder, RecordingHook, RecordingThread
 from ..core.config import NODE_NAME
 from ..core.planner import compare_unbalanced, plan
@@ -310,6 +310,8 @@ class PlannerNode(Node):
         self.get_logger().info('ready')
 
     def _serve(self, request):
+        if request.topic == 'plan_request' and task_messages.is_task_request(request.msg):
+            return task_messages.serve_task(self, request)     # K + 1 > 2 points: a task
         config = self._config
         p = config.params
         start, goal = request.task.waypoints
@@ -516,6 +518,9 @@ def main(args=None):
     """
     if not os.environ.get('AMENT_PREFIX_PATH'):
         os.environ['AMENT_PREFIX_PATH'] = sys.prefix
+    code = check_command_line(args)     # the parameters file as the offline planner reads it
+    if code is not None:
+        return code
     # SIGINT and SIGTERM only set an event that the spin loop polls: rclpy's own handlers
     # were seen to leave the executor waiting in rcl_wait now and then, so that the node
     # never exited. The context stays valid until the node has shut down, so waiting
