@@ -109,7 +109,7 @@ class Task:
     What a request asks for: waypoints and their times from the start.
 
     ``waypoints[0]`` is None for a goal_pose request: the end of the last plan. Two points
-    today (one move); the structure holds K + 1.
+    for one move, K + 1 for a task of K moves (a ~/plan_request of K + 1 > 2 points).
     """
 
     waypoints: tuple
@@ -145,6 +145,9 @@ def parse_task(topic, msg, params):
     if topic == 'goal_pose':
         return Task((None, messages.parse_goal_pose(msg, params['frame_id'])),
                     (0.0, float(params['final_time'])))
+    if task_messages.is_task_request(msg):          # K + 1 > 2 points
+        waypoints, times = task_messages.parse_task_request(msg, params['frame_id'])
+        return Task(tuple(waypoints), tuple(float(t) for t in np.cumsum([0.0, *times])))
     start, goal, final_time = messages.parse_plan_request(msg, params['frame_id'])
     return Task((start, goal), (0.0, final_time))
 
@@ -391,6 +394,9 @@ class PlannerNode(Node):
         else:
             self._writer.submit_status(build, publish)
         return True
+
+    # the name task_messages.serve_task uses
+    _publish_status = _answer
 
     def _build_status(self, request, level, message, values, header, errors):
         """Return (topic, status, time) of a status, with the recording failures noted."""
