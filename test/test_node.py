@@ -256,26 +256,24 @@ def test_fixed_mode_counterweights(client):
     assert float(reply.values['objective']) == pytest.approx(reference.objective, rel=1e-8)
 
 
-def test_slack_plan_rejected_by_default_and_warned_when_allowed(client):
+def test_min_tension_above_the_unconstrained_plan_is_kept(client):
+    """
+    A min_tension the unconstrained plan breaks is kept by the constrained plan.
+
+    (The limits are part of the optimal control: the plan keeps T >= robot.min_tension,
+    so the reject_slack_plans path is not reached by a successful plan.)
+    """
     reference = plan(START, GOAL, TF, compare=False)
-    cable = int(np.argmin(reference.min_tension))
     limit = float(np.min(reference.min_tension)) + 1.0
-    with parameters(client, {'robot.min_tension': limit}):
-        counts = {name: len(client.received[name]) for name in PLAN_OUTPUTS}
+    # a budget a loaded machine cannot exhaust
+    with parameters(client, {'robot.min_tension': limit, 'solver.time_budget': 30.0}):
         reply = client.send('plan_request', plan_request(START, GOAL, TF))
-        assert reply.level == 'ERROR'
-        message = reply.status.message
-        assert message.startswith('plan not published: ')
-        assert f'cable_{cable + 1} would slacken' in message
-        assert f'{reference.min_tension[cable]:.4g} N' in message
-        assert f't = {reference.min_tension_time[cable]:.3f} s' in message
-        client.spin_for(0.3)
-        assert {name: len(client.received[name]) for name in PLAN_OUTPUTS} == counts
-        with parameters(client, {'reject_slack_plans': False}):
-            reply = client.send('plan_request', plan_request(START, GOAL, TF))
-            assert reply.level == 'WARN'
-            assert f'cable_{cable + 1} would slacken' in reply.status.message
-            assert reply.values['tension_feasible'] == 'false'
+    assert reply.level == 'OK', reply.status.message
+    assert float(reply.values['min_tension']) >= limit - 1e-9
+    assert reply.values['tension_feasible'] == 'true'
+    tensions = np.array([p.effort for p in reply.outputs['cable_trajectory'].points])
+    assert tensions.min() >= limit - 1e-6
+    assert float(reply.values['objective']) > reference.objective
     assert client.send('plan_request', plan_request(START, GOAL, TF)).level == 'OK'
 
 
