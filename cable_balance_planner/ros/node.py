@@ -225,6 +225,7 @@ class PlannerNode(Node):
         self._queue = queue.Queue()
         self._received = 0
         self._current = None            # the request the worker is solving
+        self.abandoned = False          # shutdown left a solve running (daemon thread)
         self._worker = threading.Thread(target=self._work, name='planner', daemon=True)
         self._worker.start()
 
@@ -466,6 +467,7 @@ class PlannerNode(Node):
         self._queue.put(None)
         _wait(functools.partial(_join, self._worker), grace, hurry)
         current = self._current
+        self.abandoned = self._worker.is_alive()
         if self._worker.is_alive() and current is not None and self._answer(
                 current, 'ERROR', f'not finished: the node shut down while solving it '
                 f'(waited {grace:g} s)'):
@@ -558,11 +560,20 @@ def main(args=None):
     except ExternalShutdownException:
         pass
     finally:
+        abandoned = False
         if node is not None:
             if not node.shutdown(hurry=hurry):
                 code = code or 1
+            abandoned = node.abandoned
             node.destroy_node()
         rclpy.try_shutdown()
+    if abandoned:
+        # a solve still runs in the daemon worker: the interpreter's finalization would race
+        # with it (seen: a failed flush of stdout, exit code 120); everything is answered,
+        # recorded and closed, so leave at once
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 
