@@ -184,6 +184,10 @@ def test_an_impossible_drop_is_infeasible_with_the_worst_violation():
         T = tensions(result, robot)
         assert_allclose(np.min(T), worst.value, rtol=1e-6)
         assert_allclose(result.t[np.argmin(np.min(T, axis=0))], worst.time)
+        # and the value is the smallest relaxation of T_min that makes the drop possible
+        for factor, status in ((1.02, 'success'), (0.98, 'infeasible')):
+            relaxed = replace(robot, min_tension=factor * worst.value)
+            assert solve_coarse(relaxed, *DROP, mc_fixed=mc_fixed).status == status
     # without the limit the same drop is a motion
     assert solve_coarse(FREE, *DROP, mc_fixed=np.zeros(3)).status == 'success'
 

@@ -29,9 +29,12 @@ margin): the model holds below the pulleys only, while the paper's equations wou
 cheaper motion pass above them.
 
 With limits, a task that does not converge within a few iterations goes to a
-least-violation (elastic, L1) solve of the same problem, which is always feasible: a
-violation left means 'infeasible', and its worst point is reported; no violation means
-its point is the constrained optimum (an exact penalty), which the original NLP polishes.
+least-violation (elastic) solve of the same problem, which is always feasible: it
+minimises the largest violation of each limit (one slack per limit for the whole motion,
+so the answer is the smallest relaxation of the limit that would make the task possible,
+not a spike that a sum of violations would concentrate on one node). A violation left
+means 'infeasible', and its worst point is reported; no violation means its point is the
+constrained optimum (an exact penalty), which the original NLP polishes.
 
 Each NLP is built once per (number of cables, intervals, free or fixed time, tension rows
 or not, elastic or not) and cached; everything task-specific (start, goal, tf, the robot's
@@ -58,14 +61,16 @@ STATUSES = ('success', 'infeasible', 'failed')
 # Largest limit violation (in units of the scales below) that still counts as feasible in
 # the least-violation solve.
 FEASIBILITY_TOL = 1e-5
-# Penalty weight of the L1 violation against J / J_scale in the least-violation solve.
-ELASTIC_WEIGHT = 1e3
+# Weight of J in the least-violation solve, relative to J at its start: small, so that
+# the largest violations are minimised first (the objective is their sum plus this weight
+# times J / J_start).
+ELASTIC_COST_WEIGHT = 1e-3
 # Weight of J / J_scale against tf / tf_ref in the minimum-time NLP (regularises the
 # torques, which are otherwise not unique on a minimum-time arc).
 MIN_TIME_REGULARISATION = 1e-4
 # Iterations of the first attempt of a task with limits before the least-violation solve
 # takes over.
-PROBE_ITERATIONS = 40
+PROBE_ITERATIONS = 25
 # Iterations of the first minimum-time attempt (from the minimum-jerk motion) before the
 # check at a long motion time takes over.
 MINIMUM_TIME_PROBE_ITERATIONS = 120
@@ -235,9 +240,10 @@ class _Layout:
         self.i_mc = self.n_traj
         self.i_tf = self.i_mc + n                  # the time scale, only if free_time
         self.i_slack = self.i_tf + (1 if free_time else 0)
-        # slacks of the elastic variant, per node: tension lo, hi, torque lo, hi, floor
-        self.per_node_slack = 4 * n + 1 if elastic else 0
-        self.n_x = self.i_slack + self.m * self.per_node_slack
+        # slacks of the elastic variant, one per limit for the whole motion: tension lo,
+        # tension hi, torque, floor (in units of m g, m g, r m g and m)
+        self.n_slack = 4 if elastic else 0
+        self.n_x = self.i_slack + self.n_slack
         self.i_motion = 6 * intervals              # first row of the equation of motion
         self.i_limits = self.i_motion + 3 * self.m
         self.per_node_limits = 4 * n + 1 if elastic else (n if tension_rows else 0)
@@ -269,12 +275,14 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
     """
     Return the symbolic NLP of one structure: (layout, nlp dict, dg/dmc function).
 
-    NLP parameters p = [theta (3 n + 5), tf] (tf_ref when `free_time`: tf = x_tf tf_ref).
+    NLP parameters p = [theta (3 n + 5), tf] (tf_ref when `free_time`: tf = x_tf tf_ref;
+    elastic: [theta, tf, the weight of J / J_scale]).
     Constraint rows, in order: the X and W defects of every interval (6 each), the
     equation of motion at every node (3), then per node the tension rows (n) if
     `tension_rows`, or, in the elastic variant, tension lo, tension hi, torque lo, torque
-    hi (n each) and the floor (1), each with its slack. The objective is J / J_scale with
-    J_scale = tf (r m g)^2 (plus the L1 penalty of the slacks, or tf / tf_ref for the
+    hi (n each) and the floor (1), relaxed by one slack per limit (the torque rows share
+    theirs) for the whole motion. The objective is J / J_scale with
+    J_scale = tf (r m g)^2 (plus the penalty of the slacks, or tf / tf_ref for the
     minimum time).
     """
     lay = _Layout(n, intervals, free_time, tension_rows, elastic)
@@ -289,7 +297,8 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
     tau_s = robot.pulley_radius * robot.mass * robot.gravity
     force_s = robot.mass * robot.gravity
     p_time = ca.SX.sym('tf')
-    p = ca.vertcat(theta, p_time)
+    p_weight = ca.SX.sym('cost_weight')        # elastic only: weight of J / J_scale
+    p = ca.vertcat(theta, p_time, p_weight) if elastic else ca.vertcat(theta, p_time)
     x = ca.SX.sym('x', lay.n_x)
     mc = x[lay.i_mc:lay.i_mc + n]
     tf = x[lay.i_tf] * p_time if free_time else p_time
@@ -305,9 +314,8 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
         cost += w[k] * ca.sumsqr(tau_n)
         if elastic:
             T = f_tension(X, V, A, tau, mc, theta) / force_s
-            o = lay.i_slack + k * lay.per_node_slack
-            s = [x[o + i * n:o + (i + 1) * n] for i in range(4)]
-            limits += [T + s[0], T - s[1], tau_n + s[2], tau_n - s[3], X[2] + x[o + 4 * n]]
+            s = x[lay.i_slack:lay.i_slack + 4]
+            limits += [T + s[0], T - s[1], tau_n + s[2], tau_n - s[2], X[2] + s[3]]
         elif tension_rows:
             limits.append(f_tension(X, V, A, tau, mc, theta) / force_s)
         if k < intervals:
@@ -318,7 +326,7 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
     if free_time:
         f = x[lay.i_tf] * (1.0 + MIN_TIME_REGULARISATION * cost)
     elif elastic:
-        f = cost + ELASTIC_WEIGHT * ca.sum1(x[lay.i_slack:])
+        f = ca.sum1(x[lay.i_slack:]) + p_weight * cost
     else:
         f = cost
     dg_dmc = ca.Function('dg_dmc', [x, p], [ca.jacobian(g, mc)])
@@ -601,6 +609,7 @@ class _Run:
     f: float
     status: str
     iterations: int
+    p: np.ndarray = None
 
     @property
     def converged(self):
@@ -610,7 +619,7 @@ class _Run:
 def _run(task, key, x0, p, bounds, deadline, max_iter, tol, warm=False):
     """Call IPOPT on structure `key` from x0 (`warm`: near a solution); return a _Run."""
     if deadline is not None and time.perf_counter() >= deadline:
-        return _Run(x0, np.zeros(_problem(*key)[0].n_g), math.nan, 'time_limit', 0)
+        return _Run(x0, np.zeros(_problem(*key)[0].n_g), math.nan, 'time_limit', 0, p)
     solver, callback, lock = _solver(key, float(tol), bool(warm))
     lbx, ubx, lbg, ubg = bounds
     with lock:                      # one IPOPT memory per cached solver: one call at a time
@@ -628,7 +637,7 @@ def _run(task, key, x0, p, bounds, deadline, max_iter, tol, warm=False):
     if not np.all(np.isfinite(x)):
         status = 'not_finite'
     return _Run(x, np.array(out['lam_g']).ravel(), float(out['f']), status,
-                int(stats.get('iter_count', 0)))
+                int(stats.get('iter_count', 0)), np.asarray(p, dtype=float))
 
 
 def _solution(task, key, run, tf, status, message):
@@ -638,7 +647,8 @@ def _solution(task, key, run, tf, status, message):
     t = np.linspace(0.0, tf, lay.m)
     w = trapezoid_weights(lay.m) * tf
     J = float(np.sum(w * np.sum(tau ** 2, axis=0)))
-    J_s = tf * task.tau_s ** 2
+    # the objective is weight J / J_s (+ slacks), so dJ = (J_s / weight) d(objective)
+    J_s = tf * task.tau_s ** 2 / (run.p[-1] if lay.elastic else 1.0)
     # co-states at the interval midpoints: psi = dJ/dx = -J_scale lam of the defect rows
     lam = run.lam_g[:lay.i_motion].reshape(lay.N, 6).T
     mid = np.vstack([-J_s * lam[0:3], -J_s * tf * lam[3:6]])
@@ -647,9 +657,8 @@ def _solution(task, key, run, tf, status, message):
     nodes[:, 0] = 1.5 * mid[:, 0] - 0.5 * mid[:, 1]
     nodes[:, -1] = 1.5 * mid[:, -1] - 0.5 * mid[:, -2]
     # mu: the rows holding mc contribute lam dg/dmc per node; their sum is dJ/dmc
-    p = np.concatenate([task.theta, [tf]])
     rows = lay.row_nodes()
-    contrib = J_s * np.array(dg_dmc(run.x, p)) * run.lam_g[:, None]
+    contrib = J_s * np.array(dg_dmc(run.x, run.p)) * run.lam_g[:, None]
     per_node = np.zeros((lay.m, task.n))
     np.add.at(per_node, rows[rows >= 0], contrib[rows >= 0])
     rate = per_node.T / w                        # dH/dmc at the nodes
@@ -702,9 +711,9 @@ def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30,
     inverse-dynamics torques; a given guess is first tried as a warm start, which keeps
     IPOPT in its basin, then cold), then from two lowered paths. With limits, an attempt
     that does not converge within `PROBE_ITERATIONS` iterations hands over to a
-    least-violation (elastic, L1) solve from its last iterate: a violation left means
-    'infeasible' (the worst one is named), none means its point is the constrained
-    optimum, which the original NLP polishes.
+    least-violation (elastic: the largest violation of each limit minimised) solve from its
+    last iterate: a violation left means 'infeasible' (the worst one is named), none means
+    its point is the constrained optimum, which the original NLP polishes.
 
     Parameters
     ----------
@@ -776,8 +785,8 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
         motion = _minimum_jerk_guess(task, tf, mc0, lay.m)
     log = {'attempts': [], 'iterations': 0}
 
-    def attempt(name, run_key, x0, bnds, iterations=max_iter, warm=False):
-        run = _run(task, run_key, x0, p, bnds, deadline, iterations, tol, warm)
+    def attempt(name, run_key, x0, bnds, iterations=max_iter, warm=False, params=p):
+        run = _run(task, run_key, x0, params, bnds, deadline, iterations, tol, warm)
         log['iterations'] += run.iterations
         log['attempts'].append(f'{name}: {run.status}')
         return run
@@ -815,7 +824,11 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
         lay_e = _problem(*key_e)[0]
         x_e = np.zeros(lay_e.n_x)
         x_e[:lay.i_slack] = run.x[:lay.i_slack] if run.status != 'not_finite' else x0
-        elastic = attempt('least violation', key_e, x_e, task.bounds(lay_e))
+        tau_n = x_e[:lay.n_traj].reshape(lay.m, lay.per_node)[:, 9:]
+        cost = float(np.sum(trapezoid_weights(lay.m) * np.sum(tau_n ** 2, axis=1)))
+        weight = ELASTIC_COST_WEIGHT / max(cost, 1e-6)
+        elastic = attempt('least violation', key_e, x_e, task.bounds(lay_e),
+                          params=np.append(p, weight))
         if not elastic.converged:
             if elastic.status == 'time_limit':
                 return finish(key, first, 'failed', 'no convergence within the time limit')
