@@ -33,8 +33,8 @@ least-violation (elastic) solve of the same problem, which is always feasible: i
 minimises the largest violation of each limit (one slack per limit for the whole motion,
 so the answer is the smallest relaxation of the limit that would make the task possible,
 not a spike that a sum of violations would concentrate on one node). A violation left
-means 'infeasible', and its worst point is reported; no violation means its point is the
-constrained optimum (an exact penalty), which the original NLP polishes.
+means 'infeasible', and its worst point is reported; no violation means its point is a
+feasible point from which the original NLP converges.
 
 Each NLP is built once per (number of cables, intervals, free or fixed time, tension rows
 or not, elastic or not) and cached; everything task-specific (start, goal, tf, the robot's
@@ -712,8 +712,8 @@ def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30,
     IPOPT in its basin, then cold), then from two lowered paths. With limits, an attempt
     that does not converge within `PROBE_ITERATIONS` iterations hands over to a
     least-violation (elastic: the largest violation of each limit minimised) solve from its
-    last iterate: a violation left means 'infeasible' (the worst one is named), none means
-    its point is the constrained optimum, which the original NLP polishes.
+    last iterate: a violation left means 'infeasible' (the worst one is named); none gives
+    a feasible point from which the original NLP is solved (warm, then cold).
 
     Parameters
     ----------
@@ -839,11 +839,13 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
             out = finish(key_e, elastic, 'infeasible', worst.message())
             out.message, out.violation = worst.message(), worst
             return out
-        polish = attempt('from the least-violation point', key, elastic.x[:lay.i_slack],
-                         bounds, warm=True)
-        if polish.converged:
-            return finish(key, polish, 'success', 'converged')
-        return finish(key_e, elastic, 'success', 'converged (least-violation solve)')
+        for warm in (True, False):
+            polish = attempt('from the least-violation point' + ('' if warm else ', cold'),
+                             key, elastic.x[:lay.i_slack], bounds, warm=warm)
+            if polish.converged:
+                return finish(key, polish, 'success', 'converged')
+        return finish(key_e, elastic, 'failed', 'a motion within the limits exists (the '
+                      'least-violation solve found one) but IPOPT did not converge from it')
     return finish(key, first, 'failed', 'IPOPT did not converge')
 
 
