@@ -127,8 +127,8 @@ the continuous motion can cross a tension or floor limit by ``O(h^2)`` (2.6e-3 N
 with ``min_tension = 5`` at ``N = 60``), so every solve is checked on a dense re-integration of
 its torques (``DirectSolution.dense``: 4x finer substeps, ``4 S N + 1`` samples) and repeated,
 warm-started, with each violated limit tightened by 1.5x its violation until the dense
-samples keep every limit to 1e-9 (at most ``_MAX_TIGHTEN`` re-solves; two solves in all on
-every case of the study below).  The returned torques then steer the model from ``start`` to
+samples keep every limit to 1e-9 (at most ``_MAX_TIGHTEN`` re-solves; one or two solves in
+all in every case of the study below).  The returned torques then steer the model from ``start`` to
 ``goal`` within the limits, so ``objective`` stays an upper bound of the continuous
 constrained optimum; the tightening costs ``multiplier x tightening``, the ``O(h^2)`` part of
 the table.  Forcing interior checks (``S = 3`` at ``tf = 1 s``) makes each interval 3x as
@@ -136,14 +136,34 @@ expensive, the same as 3x as many intervals, which also refine the control: on P
 ``min_tension = 5``, ``N = 60, S = 3`` gives ``J / J* - 1 = 1.8e-6`` and ``N = 180, S = 1``
 1.8e-7, at the same cost, so only the substeps the accuracy rule asks for are used.
 
-Refinement study with limits (``tol=1e-10``, reference ``J*``: ``N = 480``; relative
-excess ``J / J* - 1``; the random tasks are those of ``test_limits_crosscheck.py``):
+Refinement study with limits (``tol=1e-10``, default settings otherwise; relative excess
+``J / J* - 1``; reference ``J*``: ``N = 480`` where given, else the Richardson extrapolation
+of ``N = 60, 120, 240`` with their observed order 2.0-2.9; ``paperK`` / ``fourK`` are the
+random tasks of ``test_limits_crosscheck.py``, torque limits are fractions of the task's
+unconstrained peak torque):
 
-REFINEMENT_TABLE
+======================================  =============  ========  ========  ========
+case                                    J*             N = 60    N = 120   N = 240
+======================================  =============  ========  ========  ========
+Path 1, fixed, min_tension 0            0.61582577     1.1e-07   4.4e-08   1.5e-08
+Path 1, fixed, min_tension 5            0.61683159     3.0e-06   7.0e-07   9.4e-08
+Path 1, fixed, max_torque 90 %          0.61596436     1.5e-06   2.7e-08   1.3e-08
+Path 1, balanced, min_tension 5         0.1591321 (e)  5.6e-06   9.8e-07   1.7e-07
+floor task (tf 5.1 s), min_height 0     2.3800836 (e)  1.3e-06   2.9e-07   6.5e-08
+paper1, fixed, T >= 0, 90 % torque      1.2436844 (e)  1.4e-05   1.9e-06   2.4e-07
+paper0, balanced, T >= 5, 95 % torque   0.3944548 (e)  1.7e-05   4.4e-06   1.1e-06
+four0 (4 cables), fixed, T >= 5, 95 %   1.4252689 (e)  3.0e-06   6.6e-07   1.5e-07
+======================================  =============  ========  ========  ========
 
-The excess shrinks ~4x per halving of ``h`` (the tightening is ``O(h^2)``); at the default
-``N = 60`` it is at most REFINEMENT_MAX, well within the 1e-4 the cross-check needs, and
-positive: a feasible motion never beats the continuous optimum.
+(e): extrapolated.  ``N = 480`` on Path 1: 0.6158257688, 0.6168315930, 0.6159643571.
+The excess shrinks 4-8x per halving of ``h`` (the tightening is ``O(h^2)``, the control
+near the junctions of the arcs ``O(h^3)``); at the default ``N = 60`` it is at most 1.7e-5,
+well within the 1e-4 the cross-check needs, and positive in every case: a feasible motion
+never beats the continuous optimum.  The tightening at ``N = 60`` was 2.6e-3 N (Path 1,
+``min_tension = 5``), 1.2e-3 N (balanced) and 1.5e-6 m (floor).  Solve times with limits
+at ``N = 60`` on the loaded 2-core machine: 1-7 s for ``tf <= 1.5 s`` (2 solves, 15-40 IPOPT
+iterations), 20-65 s for the floor task (4 substeps per interval, first call with the NLP
+construction).
 
 The fastest feasible motion time, :func:`direct_fastest_time`, bisects on ``tf`` with the
 feasibility of this problem (IPOPT converged and the dense samples keep the limits to 1e-7),
