@@ -221,3 +221,21 @@ def test_fastest_vertical_drop_is_free_fall():
                             initial_guess=sol, counterweights=FIXED, min_tension=0.0,
                             tol=1e-8, max_iter=500)
     assert slow.success and max(slow.violation.values()) < 1e-7
+
+
+@pytest.mark.slow
+def test_fastest_torque_limited_move_is_monotone():
+    """
+    Path 2 with 1.5 N m motors: feasible 5 ms above the direct answer, infeasible 5 ms below.
+
+    0.5948 s is `direct_fastest_time` at N = 60 (bracket [0.5943, 0.5948] s); the
+    unconstrained Path 2 needs 1.21 N m in its 1 s.
+    """
+    path = ref.PAPER_PATHS[2]
+    args = {'start': path['start'], 'goal': path['goal'], 'counterweights': FIXED,
+            'min_tension': 0.0, 'max_torque': 1.5, 'tol': 1e-8, 'max_iter': 200}
+    slow = ref.solve_direct(P, **ROBOT, final_time=0.5948 + 5e-3, **args)
+    assert slow.success and max(slow.violation.values()) < 1e-7, slow.message
+    assert np.abs(slow.dense['tau']).max() <= 1.5 + 1e-9
+    fast = ref.solve_direct(P, **ROBOT, final_time=0.5948 - 5e-3, initial_guess=slow, **args)
+    assert not (fast.success and max(fast.violation.values()) < 1e-7), fast.message
