@@ -8,10 +8,12 @@ import argparse
 import json
 import os
 import sys
+import time
 
+from .console import run
 from .core.config import config_from_params, load_config
-from .core.planner import plan
-from .core.report import format_table, to_json_dict
+from .core.planner import fastest_time, plan
+from .core.report import format_table, limits_of, to_json_dict
 from .plots import plan_name, require_matplotlib, write_figures
 
 
@@ -31,8 +33,11 @@ def build_parser():
                    help='start position of the end effector, m')
     p.add_argument('--goal', nargs=3, type=float, required=True, metavar=('X', 'Y', 'Z'),
                    help='goal position of the end effector, m')
-    p.add_argument('--final-time', type=float, required=True, metavar='TF',
-                   help='motion time tf, s')
+    p.add_argument('--final-time', type=float, metavar='TF',
+                   help='motion time tf, s (required unless --fastest)')
+    p.add_argument('--fastest', action='store_true',
+                   help='print the fastest motion time tf for which a plan within all limits '
+                        'exists (to 1 ms), instead of planning')
     p.add_argument('--mode', choices=('balanced', 'fixed'),
                    help='balanced: optimise the counterweights; fixed: use --counterweights '
                         "(default: the config's mode)")
@@ -53,7 +58,10 @@ def build_parser():
 
 def main(argv=None):
     """Run the offline planner; return the exit code."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.final_time is None and not args.fastest:
+        parser.error('the following arguments are required: --final-time')
     if args.plot is not None:
         try:
             require_matplotlib()
@@ -70,6 +78,8 @@ def main(argv=None):
             counterweights = config.params['counterweights']
         if args.samples < 2:
             raise ValueError(f'--samples must be >= 2, got {args.samples}')
+        if args.fastest:
+            return print_fastest(args, mode, counterweights, config)
         result = plan(args.start, args.goal, args.final_time, mode=mode,
                       counterweights=counterweights, robot=config.robot,
                       compare=not args.no_compare, **config.options.__dict__)
@@ -84,6 +94,27 @@ def main(argv=None):
     if not result.success:
         return 1
     return 0 if args.plot is None else write_plots(args.plot, result, config)
+
+
+def print_fastest(args, mode, counterweights, config):
+    """Print the fastest feasible motion time of the request; return the exit code."""
+    t0 = time.perf_counter()
+    tf = fastest_time(args.start, args.goal, mode=mode, counterweights=counterweights,
+                      robot=config.robot, **config.options.__dict__)
+    elapsed = (time.perf_counter() - t0) * 1e3
+    status = 'success' if tf is not None else 'infeasible'
+    if args.json:
+        json.dump({'status': status, 'mode': mode, 'start': list(args.start),
+                   'goal': list(args.goal), 'fastest_feasible_time': tf,
+                   'limits': limits_of(config.robot), 'solve_time_ms': elapsed}, sys.stdout,
+                  allow_nan=False)
+        sys.stdout.write('\n')
+    elif tf is None:
+        print(f'no motion time up to 60 s keeps the limits ({mode} mode)')
+    else:
+        print(f'fastest feasible motion time: {tf:.3f} s ({mode} mode, '
+              f'{elapsed / 1e3:.1f} s to find)')
+    return 0 if tf is not None else 1
 
 
 def write_plots(out_dir, result, config):
@@ -127,8 +158,8 @@ def write_plots(out_dir, result, config):
 
 
 def main_entry():
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point (a closed pipe or Ctrl-C ends it quietly)."""
+    run(main)
 
 
 if __name__ == '__main__':

@@ -1,17 +1,50 @@
-"""`plan`: the one-shot entry point of the ROS-free core."""
+"""`plan` and `fastest_time`: the one-shot entry points of the ROS-free core."""
 
 import math
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
-from .bvp import solve_balancing, SolverOptions
+from .bvp import active_set, budget_message, SolverOptions
+from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
+                           solve_with_limits)
+from .direct import fastest_coarse_time, prepare, solve_coarse
+from .guess import coarse_guess, minimum_jerk
+from .limit_check import check_limits, dense_times, violation_message
+from .limits import ConstrainedSystem, limit_kinds
 from .model import RobotModel
 from .pmp import CanonicalSystem, N_CORE
 from .result import minimum_tensions, objective, PlanResult
 from .robot import paper_robot
 
 MODES = ('balanced', 'fixed')
+# Share of the time budget the fast path (the unconstrained indirect solve from the
+# minimum-jerk guess) may use before the globalisation takes over.
+FAST_PATH_SHARE = 0.5
+# ... and for tasks where the minimum-jerk guess is known to be poor: slow motions (s) and
+# ends near the anchor plane (within NEAR_ANCHOR_PLANE m), whose optima dive far from it.
+HARD_FAST_PATH_SHARE = 0.2
+SLOW_MOTION_TIME = 5.0
+NEAR_ANCHOR_PLANE = 0.2
+# The barrier continuation starts from the unconstrained optimum when its worst violation
+# is at most this fraction of the limit's scale (m g for tensions, the limit for torques,
+# 1 m for the floor), with at most BARRIER_SHARE of the time left; beyond, the coarse
+# direct solve gives the guess.
+SMALL_VIOLATION = 0.2
+BARRIER_SHARE = 0.5
+# Minimality checks (`check_optimality`) run for more than three cables or slower motions
+# (s), where the extremals found from the minimum-jerk guess are known not to be minima.
+HARD_MOTION_TIME = 2.0
+# Relative margin of the checks: a fixed-mode J lower than the balanced one by more than
+# MINIMALITY_TOL, or a coarse J lower by more than COARSE_MARGIN (the coarse direct
+# solution's discretisation error is ~0.2 % in J), shows a better minimum.
+MINIMALITY_TOL = 1e-6
+COARSE_MARGIN = 0.01
+# Relative half-width of the first bracket of `fastest_time` around the coarse estimate,
+# and the shortest tf it tries, s.
+BRACKET_STEP = 0.03
+MIN_BRACKET = 1e-3
 
 
 def check_request(robot, start, goal, final_time, mode, counterweights):
@@ -60,7 +93,9 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     Plan an optimal point-to-point motion, with optimal counterweights in balanced mode.
 
     Minimises J = integral_0^tf sum(tau_i^2) dt (eq. 32) between rest at `start` and rest
-    at `goal` by the indirect method (eqs. 23-37).
+    at `goal` by the indirect method (eqs. 23-37), keeping the robot's limits (cable
+    tensions within [T_min, T_max], torques within +-tau_max, z >= min_height) along the
+    whole motion.
 
     Parameters
     ----------
@@ -74,16 +109,18 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     counterweights : array_like, shape (n,), optional
         kg, fixed mode only.
     robot : RobotParameters, optional
-        Default: the paper's robot (Table 1).
+        Default: the paper's robot (Table 1) with the default limits.
     compare : bool
-        Also solve the same task unbalanced (all mc = 0) for `objective_unbalanced`.
+        Also solve the same task unbalanced (all mc = 0, same limits) for
+        `objective_unbalanced`, within what is left of the time budget.
     **solver_options
         Fields of `SolverOptions` (tol, bc_tol, max_nodes, initial_nodes, time_budget, ...).
 
     Returns
     -------
     PlanResult
-        ``success`` False with a ``status`` word and ``message`` if the solver failed.
+        ``success`` False with a ``status`` word ('infeasible' when no motion keeps the
+        limits) and ``message`` if the solver failed.
 
     Raises
     ------
@@ -92,23 +129,63 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
         the wrong length, an unknown option.
 
     """
+    t0 = time.perf_counter()
     robot = paper_robot() if robot is None else robot
-    unknown = set(solver_options) - set(SolverOptions.__dataclass_fields__)
-    if unknown:
-        raise ValueError(f'unknown solver option(s): {", ".join(sorted(unknown))}')
-    options = SolverOptions(**solver_options)
+    options = make_options(solver_options)
     start, goal, final_time, mc = check_request(robot, start, goal, final_time, mode,
                                                 counterweights)
-    system, model = CanonicalSystem(robot), RobotModel(robot)
-    result = _solve(system, model, start, goal, final_time, mode, mc, options)
+    system, model = load_models(robot)
+    # the budget starts once the compiled model is loaded (its one-time build excluded)
+    deadline = time.perf_counter() + options.time_budget
+    result = solve_plan(system, model, start, goal, final_time, mode, mc, options, deadline)
     if compare and result.success:
-        compare_unbalanced(result, options)
+        t1 = time.perf_counter()
+        compare_unbalanced(result, options, deadline)
+        result.compare_time_ms = (time.perf_counter() - t1) * 1e3
+    result.solve_time_ms = (time.perf_counter() - t0) * 1e3
     return result
 
 
-def compare_unbalanced(result, options):
+def load_models(robot):
+    """
+    Return the CanonicalSystem and RobotModel of `robot`, the limits' functions loaded too.
+
+    The first call for a number of cables compiles the model once (5-60 s; cached on
+    disk): `codegen` logs it.
+    """
+    system, model = CanonicalSystem(robot), RobotModel(robot)
+    if robot.has_limits:
+        ConstrainedSystem(robot, 1.0, 1.0)
+    return system, model
+
+
+def prepare_coarse(robot, minimum_time=False):
+    """
+    Build the coarse direct solver's NLPs for `robot` once per process; return the seconds.
+
+    The time is not charged to a plan's budget (the caller extends its deadline by it).
+    """
+    t0 = time.perf_counter()
+    finite = limit_kinds(robot)
+    prepare(robot.n_cables, least_violation=robot.has_limits, minimum_time=minimum_time,
+            tension_rows=finite[0] or finite[1])
+    return time.perf_counter() - t0
+
+
+def make_options(solver_options):
+    """Return SolverOptions from keyword options; unknown names are a ValueError."""
+    unknown = set(solver_options) - set(SolverOptions.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f'unknown solver option(s): {", ".join(sorted(unknown))}')
+    return SolverOptions(**solver_options)
+
+
+def compare_unbalanced(result, options, deadline=None):
     """
     Set ``result.objective_unbalanced``: J of the same task with all counterweights zero.
+
+    The comparison keeps the same limits; if no unbalanced motion keeps them,
+    ``objective_unbalanced`` stays None and ``unbalanced_status`` says why.
 
     Parameters
     ----------
@@ -116,37 +193,287 @@ def compare_unbalanced(result, options):
         A successful plan.
     options : SolverOptions
         Options of the reference solve.
+    deadline : float, optional
+        time.perf_counter() value at which the comparison gives up; default now +
+        ``options.time_budget``.
 
     Returns
     -------
     PlanResult
-        The unbalanced plan (`result` itself if it is one); ``objective_unbalanced`` is left
-        as it was if that plan failed.
+        The unbalanced plan (`result` itself if it is one).
 
     """
     if result.mode == 'fixed' and not np.any(result.counterweights):
         result.objective_unbalanced = result.objective
+        result.unbalanced_status = result.status
         return result
     robot = result.robot
-    reference = _solve(result._system, RobotModel(robot), result.start, result.goal,
-                       result.final_time, 'fixed', np.zeros(robot.n_cables), options)
+    if deadline is None:
+        deadline = time.perf_counter() + options.time_budget
+    reference = solve_plan(CanonicalSystem(robot), RobotModel(robot), result.start,
+                           result.goal, result.final_time, 'fixed', np.zeros(robot.n_cables),
+                           options, deadline)
+    result.unbalanced_status = reference.status
     if reference.success:
         result.objective_unbalanced = reference.objective
     return reference
 
 
-def _solve(system, model, start, goal, final_time, mode, mc, options):
+def solve_plan(system, model, start, goal, final_time, mode, mc, options, deadline):
+    """
+    Solve one checked request within the limits of ``model.robot``; return a PlanResult.
+
+    `solve_extremal` finds an extremal within the limits; `check_optimality` then makes
+    sure that it is a minimum worth reporting (and replaces it when it is not).
+    """
+    result = solve_extremal(system, model, start, goal, final_time, mode, mc, options,
+                            deadline)
+    if not result.success:
+        return result
+    return check_optimality(result, system, model, mc, options, deadline)
+
+
+def check_optimality(result, system, model, mc, options, deadline):
+    """
+    Check that a successful plan is a minimum, not only an extremal; keep the best found.
+
+    The indirect method finds extremals. Where several are known to exist (more than three
+    cables, or motions slower than `HARD_MOTION_TIME`, where J(mc) has several minima), two
+    independent checks run before ``success``:
+
+    - balanced mode: the fixed-mode optimum at the returned masses must not be lower (else
+      the trajectory is not even a minimum for its own masses); a lower one restarts the
+      balanced solve from it;
+    - the coarse direct solve (multi-started in the masses) must not find a lower J
+      beyond its discretisation error (`COARSE_MARGIN`); a lower one restarts the indirect
+      method from it.
+
+    The outcome is in ``result.optimality_check``: what was checked, the objectives found,
+    and whether the answer was replaced.
+    """
     robot = model.robot
-    t0 = time.perf_counter()
+    hard = robot.n_cables > 3 or result.final_time > HARD_MOTION_TIME
+    if not hard:
+        result.optimality_check = {'level': 'extremal', 'checks': [], 'replaced': False,
+                                   'note': 'minimality checks run for n > 3 cables or '
+                                           f'tf > {HARD_MOTION_TIME:g} s'}
+        return result
+    best, checks = result, []
+    start, goal, tf = result.start, result.goal, result.final_time
+    tolerance = MINIMALITY_TOL * max(abs(result.objective), 1e-12)
+    if result.mode == 'balanced' and time.perf_counter() < deadline:
+        fixed = solve_extremal(system, model, start, goal, tf, 'fixed',
+                               np.array(result.counterweights), options, deadline)
+        passed = not fixed.success or fixed.objective >= result.objective - tolerance
+        checks.append({'check': 'fixed-mode optimum at the returned masses',
+                       'objective': fixed.objective if fixed.success else None,
+                       'passed': bool(passed)})
+        if not passed:
+            best = _better(best, _rebalance(fixed, system, model, options, deadline))
+    if time.perf_counter() < deadline:
+        deadline += prepare_coarse(robot)
+        coarse = solve_coarse(robot, start, goal, tf, mc_fixed=mc, limits=robot.has_limits,
+                              time_limit=deadline - time.perf_counter())
+        passed = (None if not coarse.success
+                  else bool(coarse.objective >= best.objective * (1.0 - COARSE_MARGIN)))
+        checks.append({'check': 'coarse direct solve (multi-start in the masses)',
+                       'objective': coarse.objective if coarse.success else None,
+                       'passed': passed,
+                       **({} if coarse.success else {'note': coarse.message[:120]})})
+        if passed is False:
+            best = _better(best, _globalised(system, model, start, goal, tf, result.mode,
+                                             mc, options, deadline, coarse=coarse))
+    else:
+        checks.append({'check': 'coarse direct solve', 'passed': None,
+                       'note': 'no time left in the budget'})
+    best.optimality_check = {'level': 'checked', 'checks': checks,
+                             'replaced': best is not result}
+    return best
+
+
+def _better(current, candidate):
+    """Return the candidate if it is a successful plan with a clearly lower J, else current."""
+    if candidate is not None and candidate.success and (
+            candidate.objective < current.objective * (1.0 - MINIMALITY_TOL)):
+        return candidate
+    return current
+
+
+def _rebalance(fixed, system, model, options, deadline):
+    """Restart the balanced solve from a fixed-mode solution (its masses free)."""
+    robot = model.robot
+    mc = np.array(fixed.counterweights)
+    free = (mc > 0.0) & (mc < robot.counterweight_max)
+    if fixed.constrained:
+        guess = SimpleNamespace(sol=SimpleNamespace(x=fixed.mesh, y=fixed.sol(fixed.mesh)),
+                                mc=mc, free=free)
+        result = _solve_constrained(model, fixed.start, fixed.goal, fixed.final_time,
+                                    'balanced', None, options, deadline, fixed.objective,
+                                    guess=guess)
+        return result if result.success else None
+    bvp = active_set(system, fixed.start, fixed.goal, fixed.mesh, fixed.sol(fixed.mesh), mc,
+                     free, options, deadline, balanced=True, mc_max=robot.counterweight_max)
+    result = _result(bvp, system, model, fixed.start, fixed.goal, fixed.final_time,
+                     'balanced')
+    if not result.success:
+        return None
+    check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+    return _with_check(result, check) if check.feasible else None
+
+
+def solve_extremal(system, model, start, goal, final_time, mode, mc, options, deadline):
+    """
+    Find an extremal of one checked request within the limits; return a PlanResult.
+
+    1. The fast path: the unconstrained optimum (the paper's problem) from the
+       minimum-jerk guess and its continuations, with at most `FAST_PATH_SHARE` of the
+       budget; if it keeps every limit on a dense sampling it is the answer.
+    2. Otherwise the limits enter the control (`continuation.solve_with_limits`), started
+       from that optimum.
+    3. If either fails, the globalisation: a coarse direct solve with the limits
+       (`direct.solve_coarse`) either proves the request infeasible (status
+       'infeasible', with the violation it cannot avoid and the fastest feasible time) or
+       gives the indirect method its guess: states, co-states, mu and masses.
+    """
+    robot = model.robot
+    mc_max = robot.counterweight_max
+    if mc is None and mc_max <= 0.0:
+        # counterweight_max 0: balanced mode with every mass held at its (only) value
+        mc = np.zeros(robot.n_cables)
+    budget = deadline - time.perf_counter()
+    z_top = float(np.min(robot.P[:, 2]))
+    hard = (final_time > SLOW_MOTION_TIME
+            or max(start[2], goal[2]) > z_top - NEAR_ANCHOR_PLANE)
+    share = HARD_FAST_PATH_SHARE if hard else FAST_PATH_SHARE
+    fast_deadline = time.perf_counter() + share * budget
     bvp = solve_balancing(system, model, start, goal, final_time, options, mc_fixed=mc,
-                          mc_max=robot.counterweight_max)
-    solve_time_ms = (time.perf_counter() - t0) * 1e3
-    result = PlanResult(success=bvp.status == 'success', status=bvp.status,
-                        message=bvp.message, mode=mode, start=start, goal=goal,
-                        final_time=final_time, robot=robot, counterweights=bvp.mc,
-                        solve_time_ms=solve_time_ms, iterations=bvp.iterations,
-                        nodes=bvp.nodes, _system=system)
-    if bvp.sol is None:
+                          mc_max=mc_max, deadline=min(deadline, fast_deadline))
+    result = _result(bvp, system, model, start, goal, final_time, mode)
+    constrained, unconstrained_violation = None, None
+    if result.success:
+        check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+        if check.feasible:
+            return _with_check(result, check)
+        unconstrained_violation = violation_message(check.worst)
+        if -check.worst['relative'] <= SMALL_VIOLATION:
+            # a small violation: the barrier continuation from this optimum, with a share
+            # of what is left so that the globalisation keeps its time
+            share = time.perf_counter() + BARRIER_SHARE * (deadline - time.perf_counter())
+            constrained = _solve_constrained(model, start, goal, final_time, mode, mc,
+                                             options, share, result.objective, guess=bvp)
+            if constrained.success:
+                return constrained
+    globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
+                             deadline)
+    if globalised is not None:
+        return globalised
+    failed = constrained or result
+    if time.perf_counter() >= deadline:
+        return _failure(failed, 'time_budget', budget_message(options))
+    if unconstrained_violation:
+        return _failure(failed, 'limits', f'no plan within the limits was found '
+                        f'({failed.message}); the unconstrained optimum: '
+                        f'{unconstrained_violation}')
+    if failed.status == 'time_budget':
+        # a share of the budget ran out, then the coarse solve failed too
+        return _failure(failed, 'no_convergence', 'neither the indirect method nor the '
+                        'coarse direct solve converged')
+    return _failure(failed, failed.status, failed.message)
+
+
+def _failure(result, status, message):
+    """Turn a result into a failure with `status` and `message` (no masses)."""
+    result.success, result.status, result.message = False, status, message
+    result.counterweights = None
+    return result
+
+
+def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadline, J_ref,
+                       guess, ladder=BARRIER_LADDER):
+    """Solve with the limits in the control law from `guess`; check them densely."""
+    robot = model.robot
+    bvp, system = solve_with_limits(robot, model, start, goal, final_time, options, deadline,
+                                    J_ref, mc_fixed=mc, mc_max=robot.counterweight_max,
+                                    guess=guess, ladder=ladder)
+    result = _result(bvp, system, model, start, goal, final_time, mode)
+    result.constrained = True
+    if not result.success:
+        return result
+    check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+    if not check.feasible:
+        result.success, result.status = False, 'limits'
+        result.message = ('the solution with the limits still violates them: '
+                          + violation_message(check.worst))
+    return _with_check(result, check)
+
+
+def _globalised(system, model, start, goal, final_time, mode, mc, options, deadline,
+                coarse=None):
+    """
+    Solve from a coarse direct solution (`coarse`, or solved here), or prove infeasibility.
+
+    Returns
+    -------
+    PlanResult or None
+        None when the coarse solve failed too (or no time is left).
+
+    """
+    robot = model.robot
+    remaining = deadline - time.perf_counter()
+    if remaining <= 0.0:
+        return None
+    if coarse is None:
+        deadline += prepare_coarse(robot)
+        coarse = solve_coarse(robot, start, goal, final_time, mc_fixed=mc,
+                              limits=robot.has_limits,
+                              time_limit=deadline - time.perf_counter())
+    if coarse.status == 'infeasible':
+        return _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline)
+    if not coarse.success:
+        return None
+    guess = coarse_guess(coarse, robot, balanced=mc is None)
+    bvp = active_set(system, start, goal, guess.sol.x, guess.sol.y, guess.mc, guess.free,
+                     options, deadline, balanced=mc is None,
+                     mc_max=robot.counterweight_max)
+    result = _result(bvp, system, model, start, goal, final_time, mode)
+    if result.success:
+        check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+        if check.feasible:
+            return _with_check(result, check)
+        guess = bvp
+    J_ref = max(coarse.objective, 1e-12)
+    constrained = _solve_constrained(model, start, goal, final_time, mode, mc, options,
+                                     deadline, J_ref, guess=guess,
+                                     ladder=COARSE_BARRIER_LADDER)
+    return constrained if constrained.success else None
+
+
+def _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline):
+    """Build the result of a request that no motion within the limits can satisfy."""
+    result = PlanResult(success=False, status='infeasible', message=coarse.message,
+                        mode=mode, start=start, goal=goal, final_time=final_time,
+                        robot=robot, counterweights=None)
+    if time.perf_counter() < deadline:
+        deadline += prepare_coarse(robot, minimum_time=True)
+        fastest = fastest_coarse_time(robot, start, goal, mc_fixed=mc,
+                                      time_limit=deadline - time.perf_counter())
+        if fastest.status == 'success':
+            # the coarse estimate (limits at its nodes): fastest_time() refines it to 1 ms
+            result.fastest_feasible_time = float(fastest.final_time)
+            result.message += ('; the fastest feasible motion time found is about '
+                               f'{fastest.final_time:.3f} s')
+    return result
+
+
+def _result(bvp, system, model, start, goal, final_time, mode):
+    """Build the PlanResult of one BVPSolution (objective and tensions when successful)."""
+    robot = model.robot
+    success = bvp.status == 'success'
+    result = PlanResult(success=success, status=bvp.status, message=bvp.message, mode=mode,
+                        start=start, goal=goal, final_time=final_time, robot=robot,
+                        counterweights=_clip_masses(bvp.mc, robot) if success else None,
+                        iterations=bvp.iterations, nodes=bvp.nodes, _system=system)
+    if bvp.sol is None or not success:
         return result
     sol = bvp.sol
     result.sol, result.mesh = sol.sol, sol.x
@@ -154,10 +481,124 @@ def _solve(system, model, start, goal, final_time, mode, mc, options):
     result.dJ_dmc = -sol.y[N_CORE:, -1]
     if mode == 'balanced':
         result.active_bounds = [int(i) for i in np.flatnonzero(~bvp.free)]
-    if not result.success:
-        return result
-    result.objective = objective(system, sol.sol, bvp.mc, sol.x)
-    result.min_tension, result.min_tension_time = minimum_tensions(system, sol.sol, bvp.mc,
-                                                                   sol.x)
+    mc = result.counterweights
+    result.objective = objective(system, sol.sol, mc, sol.x)
+    result.min_tension, result.min_tension_time = minimum_tensions(system, sol.sol, mc, sol.x)
     result.tension_feasible = bool(np.all(result.min_tension >= robot.min_tension))
     return result
+
+
+def _clip_masses(mc, robot):
+    """Masses exactly within 0 <= mc <= mc_max (a BVP parameter may end at -1e-17)."""
+    return np.clip(np.asarray(mc, dtype=float), 0.0, robot.counterweight_max)
+
+
+def _with_check(result, check):
+    """Attach the dense limit check to a result."""
+    result.limit_check = check
+    result.limits_feasible = bool(check.feasible)
+    result.active_limits = check.active_limits
+    result.max_abs_torque = check.max_abs_torque
+    result.max_tension = check.max_tension_per_cable
+    return result
+
+
+def _guess_objective(model, start, goal, final_time, mc):
+    """J of the minimum-jerk motion (inverse dynamics): a scale for the barrier weight."""
+    t = np.linspace(0.0, final_time, 41)
+    n = model.robot.n_cables
+    tau = model.inverse_dynamics(*minimum_jerk(start, goal, final_time, t),
+                                 np.zeros(n) if mc is None else mc)
+    power = np.sum(tau ** 2, axis=0)
+    return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
+
+
+def fastest_time(start, goal, *, mode='balanced', counterweights=None, robot=None, tol=1e-3,
+                 max_final_time=60.0, **solver_options):
+    """
+    Return the smallest motion time tf for which a plan within all limits exists.
+
+    The cycle-time question of a pick-and-place cell, and what to ask after a request
+    came back 'infeasible'. A coarse minimum-time direct solve (`direct.fastest_coarse_time`)
+    brackets the answer; a bisection of `plan` itself (feasible = a successful plan in the
+    given mode, every limit kept) refines it to `tol`.
+
+    Parameters
+    ----------
+    start, goal : array_like, shape (3,)
+        End-effector positions, m.
+    mode : {'balanced', 'fixed'}
+        As in `plan`.
+    counterweights : array_like, shape (n,), optional
+        As in `plan` (fixed mode).
+    robot : RobotParameters, optional
+        Default: the paper's robot with the default limits.
+    tol : float
+        Width of the final bracket, s (default 1 ms).
+    max_final_time : float
+        Largest tf tried, s.
+    **solver_options
+        Fields of `SolverOptions` for every plan of the bisection.
+
+    Returns
+    -------
+    float or None
+        Seconds (the feasible end of the final bracket); None if no tf up to
+        `max_final_time` is feasible. With no finite limit, every tf > 0 is feasible and
+        the answer is 0.0.
+
+    Raises
+    ------
+    ValueError
+        For a malformed request, as `plan`.
+
+    """
+    robot = paper_robot() if robot is None else robot
+    make_options(solver_options)
+    start, goal, _, mc = check_request(robot, start, goal, 1.0, mode, counterweights)
+    if not float(tol) > 0.0:
+        raise ValueError(f'tol must be > 0 s, got {tol}')
+    if not robot.has_limits or np.allclose(start, goal, rtol=0.0, atol=0.0):
+        return 0.0 if not robot.has_limits else _hold_time(robot, start, goal, mode,
+                                                           counterweights, solver_options)
+
+    def feasible(tf):
+        return plan(start, goal, tf, mode=mode, counterweights=counterweights, robot=robot,
+                    compare=False, **solver_options).success
+
+    lo, hi = _bracket(robot, start, goal, mc, feasible, max_final_time)
+    if hi is None:
+        return None
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if feasible(mid):
+            hi = mid
+        else:
+            lo = mid
+    return float(hi)
+
+
+def _hold_time(robot, start, goal, mode, counterweights, solver_options):
+    """Return 0 if the point can be held at rest within the limits (any tf works), else None."""
+    result = plan(start, goal, 1.0, mode=mode, counterweights=counterweights, robot=robot,
+                  compare=False, **solver_options)
+    return 0.0 if result.success else None
+
+
+def _bracket(robot, start, goal, mc, feasible, max_final_time):
+    """Return (lo, hi): lo infeasible (or 0), hi feasible (None if none found)."""
+    estimate = None
+    coarse = fastest_coarse_time(robot, start, goal, mc_fixed=mc)
+    if coarse.status == 'success' and np.isfinite(coarse.final_time):
+        estimate = float(coarse.final_time)
+    if estimate is None:
+        estimate = 1.0
+    hi = estimate * (1.0 + BRACKET_STEP)
+    while not feasible(hi):
+        hi *= 1.0 + 4.0 * BRACKET_STEP
+        if hi > max_final_time:
+            return 0.0, None
+    lo = estimate * (1.0 - BRACKET_STEP)
+    while lo > MIN_BRACKET and feasible(lo):
+        hi, lo = lo, lo * (1.0 - 4.0 * BRACKET_STEP)
+    return (lo if lo > MIN_BRACKET else 0.0), hi
