@@ -153,14 +153,18 @@ floor task (tf 5.1 s), min_height 0     2.3800836 (e)  1.3e-06   2.9e-07   6.5e-
 paper1, fixed, T >= 0, 90 % torque      1.2436844 (e)  1.4e-05   1.9e-06   2.4e-07
 paper0, balanced, T >= 5, 95 % torque   0.3944548 (e)  1.7e-05   4.4e-06   1.1e-06
 four0 (4 cables), fixed, T >= 5, 95 %   1.4252689 (e)  3.0e-06   6.6e-07   1.5e-07
+four4 (4 cables), bal., T >= 5, 95 %    0.5390313 (e)  1.5e-04   3.7e-05   9.4e-06
 ======================================  =============  ========  ========  ========
 
 (e): extrapolated.  ``N = 480`` on Path 1: 0.6158257688, 0.6168315930, 0.6159643571.
 The excess shrinks 4-8x per halving of ``h`` (the tightening is ``O(h^2)``, the control
-near the junctions of the arcs ``O(h^3)``); at the default ``N = 60`` it is at most 1.7e-5,
-well within the 1e-4 the cross-check needs, and positive in every case: a feasible motion
-never beats the continuous optimum.  The tightening at ``N = 60`` was 2.6e-3 N (Path 1,
-``min_tension = 5``), 1.2e-3 N (balanced) and 1.5e-6 m (floor).  Solve times with limits
+near the junctions of the arcs ``O(h^3)``), and it is positive in every case: a feasible
+motion never beats the continuous optimum.  At the default ``N = 60`` it is at most 1.7e-5
+except on the most constrained task (four4: the limits raise J by 54 %), 1.5e-4; ``N = 120``
+keeps all of them within 4e-5.  So for a 1e-4 comparison use ``N >= 120``, or ``N = 60``
+with a refinement where the other method comes out lower (``test_limits_crosscheck.py``
+does that).  The tightening at ``N = 60`` was 2.6e-3 N (Path 1, ``min_tension = 5``),
+1.2e-3 N (balanced), 3.6e-3 N (four4) and 1.5e-6 m (floor).  Solve times with limits
 at ``N = 60`` on the loaded 2-core machine: 1-7 s for ``tf <= 1.5 s`` (2 solves, 15-40 IPOPT
 iterations), 20-65 s for the floor task (4 substeps per interval, first call with the NLP
 construction).

@@ -4,7 +4,9 @@ Constrained plans against the independent direct method with the same limits (is
 `direct_reference.solve_direct` states the model on its own, discretises the torques and
 optimises with IPOPT, the limits being inequality constraints that hold on a dense
 re-integration of its torques; its objective is that of a feasible motion, so it bounds the
-continuous constrained optimum from above (to ~3e-6 relative at N = 60, module docstring).
+continuous constrained optimum from above (by up to 1.5e-4 relative at N = 60 and 4e-5 at
+N = 120, module docstring: where the plan is lower than the N = 60 answer by more than half
+the tolerance, the oracle is refined to N = 120 and 240).
 Every constrained plan of the core must reach it to 1e-4 relative, never be higher by more
 than that, keep the limits on 2000 samples of its continuous solution, and its sampled
 torques must produce its sampled motion (eq. 18, evaluated with the oracle's own model).
@@ -178,6 +180,15 @@ def test_constrained_plan_equals_the_direct_method(cache, name):
                        initial_counterweights=result.counterweights)
         if again.success and max(again.violation.values()) == 0.0:
             J_dir = min(J_dir, again.objective)
+    for n_intervals in (120, 240):
+        if result.objective >= J_dir * (1.0 - 0.5 * RTOL):
+            break
+        # the oracle's excess at N = 60 reaches 1.5e-4 on strongly constrained tasks (its
+        # module docstring): refine it (a finer feasible motion, still an upper bound)
+        masses = {'initial_counterweights': result.counterweights} if mode == 'balanced' else {}
+        finer = oracle(anchors, task, mode, limits, n_intervals=n_intervals, **masses)
+        if finer.success and max(finer.violation.values()) == 0.0:
+            J_dir = min(J_dir, finer.objective)
     assert abs(result.objective / J_dir - 1.0) < RTOL, (result.objective, J_dir)
     assert result.objective <= J_dir * (1.0 + RTOL), (result.objective, J_dir)
     assert result.objective > free.objective * (1.0 - 1e-6)  # a limit never helps
