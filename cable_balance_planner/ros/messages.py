@@ -270,9 +270,30 @@ def result_values(result):
                       min_tension_time=float(result.min_tension_time[i]),
                       min_tension_per_cable=result.min_tension,
                       tension_feasible=result.tension_feasible)
-    values.update(solve_time_ms=result.solve_time_ms, iterations=result.iterations,
-                  nodes=result.nodes, max_residual=result.max_residual)
+    if result.max_abs_torque is not None:
+        values.update(max_abs_torque=result.max_abs_torque,
+                      max_tension_per_cable=result.max_tension,
+                      limits_feasible=result.limits_feasible,
+                      active_limits=active_limits_text(result.active_limits))
+    values.update(constrained=result.constrained)
+    if result.fastest_feasible_time is not None:
+        values.update(fastest_feasible_time=result.fastest_feasible_time)
+    if result.optimality_check.get('checks'):
+        values.update(optimality_check=('replaced by a better minimum'
+                                        if result.optimality_check.get('replaced')
+                                        else 'passed'))
+    values.update(solve_time_ms=result.solve_time_ms,
+                  compare_time_ms=getattr(result, 'compare_time_ms', 0.0),
+                  iterations=result.iterations, nodes=result.nodes,
+                  max_residual=result.max_residual)
     return values
+
+
+def active_limits_text(active_limits):
+    """Return the active limits as ``limit:cable:t_start-t_end`` items, '; '-separated."""
+    items = [f"{a['limit']}:{'-' if a['cable'] is None else a['cable']}:"
+             f"{a['t_start']:.3f}-{a['t_end']:.3f}" for a in active_limits]
+    return '; '.join(items) if items else 'none'
 
 
 def slack_report(result):
