@@ -1,8 +1,8 @@
 """
 Physical limits inside the optimal control: the constrained control law and its solutions.
 
-The comparisons with the independent direct method are in test_limits_crosscheck.py; these
-tests check the pieces: the control law is the minimiser of the augmented Hamiltonian, its
+The comparisons with the independent direct method (the floor among them) are in
+test_limits_crosscheck.py; these tests check the pieces: the control law is the minimiser of the augmented Hamiltonian, its
 Jacobians are exact, the limits hold on a dense sampling, the sensitivity -mu(tf) is the
 derivative of re-solved objectives, and plans without an active limit are exactly the
 unconstrained optimum.
@@ -207,16 +207,3 @@ def test_solve_time_is_the_whole_call_and_the_budget_covers_the_comparison():
     result = plan(*PATH1, time_budget=2.0)
     assert result.success and result.objective_unbalanced is not None
     assert 0.0 < result.compare_time_ms < result.solve_time_ms
-
-
-def test_floor_holds_on_a_slow_move_that_would_dive():
-    """A slow move whose unconstrained optimum dives below z = 0 stays above the floor."""
-    start, goal, tf = (-0.272, 0.214, 0.157), (-0.087, 0.062, 0.315), 5.174
-    free = plan(start, goal, tf, mode='fixed', robot=UNLIMITED, compare=False, time_budget=BUDGET)
-    assert free.success and np.min(dense(free).X[2]) < -0.05
-    # a pure state constraint of order two: its barrier needs a fine mesh (seconds)
-    result = plan(start, goal, tf, mode='fixed', compare=False, time_budget=30.0)
-    assert result.success, result.message
-    assert np.min(dense(result).X[2]) >= -1e-6
-    assert result.objective > free.objective
-    assert any(a['limit'] == 'min_height' for a in result.active_limits)
