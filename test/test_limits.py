@@ -2,8 +2,8 @@
 Physical limits inside the optimal control: the constrained control law and its solutions.
 
 The comparisons with the independent direct method (the floor among them) are in
-test_limits_crosscheck.py; these tests check the pieces: the control law is the minimiser of the augmented Hamiltonian, its
-Jacobians are exact, the limits hold on a dense sampling, the sensitivity -mu(tf) is the
+test_limits_crosscheck.py; these tests check the pieces: the control law is the minimiser
+of the augmented Hamiltonian, its Jacobians are exact, the limits hold on a dense sampling, the sensitivity -mu(tf) is the
 derivative of re-solved objectives, and plans without an active limit are exactly the
 unconstrained optimum.
 """
