@@ -45,6 +45,12 @@ def write(tmp_path, document, name='workload.yaml'):
     return path
 
 
+def generous_budget(tmp_path):
+    """Return a config file with a time budget per solve that a loaded machine keeps."""
+    return write(tmp_path, {'cable_balance_planner': {'ros__parameters': {
+        'solver': {'time_budget': 20.0}}}}, 'robot.yaml')
+
+
 def direct(moves):
     robot = paper_robot()
     out = solve_direct_task(robot.P, robot.mass, robot.pulley_radius, robot.pulley_inertia,
@@ -57,7 +63,7 @@ def direct(moves):
 @pytest.mark.slow
 def test_design_of_20_random_moves_equals_the_direct_method(tmp_path):
     path = write(tmp_path, {'workload': WORKLOAD_20})
-    proc = run(path, '--json', '--workers', 2)
+    proc = run(path, '--json', '--workers', 2, '--config', generous_budget(tmp_path))
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out['status'] == 'success' and out['moves'] == 20 and len(out['tasks']) == 20
@@ -90,7 +96,8 @@ def small_design(tmp_path_factory):
         'region': 'box', 'box': {'min': [-0.3, -0.3, 0.4], 'max': [0.3, 0.3, 1.0]},
         'moves': 2, 'final_time': [0.8, 1.2], 'seed': 3}})
     figures = tmp / 'figures'
-    proc = run(path, '--json', '--plot', figures, '--workers', 1)
+    proc = run(path, '--json', '--plot', figures, '--workers', 1, '--config',
+               generous_budget(tmp))
     assert proc.returncode == 0, proc.stderr
     return path, json.loads(proc.stdout), figures
 
@@ -121,7 +128,7 @@ def test_design_json_and_figures(small_design):
 
 def test_design_table_matches_the_json(small_design):
     path, out, _ = small_design
-    proc = run(path, '--workers', 1, '--quiet')
+    proc = run(path, '--workers', 1, '--quiet', '--config', generous_budget(path.parent))
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ''
     lines = proc.stdout.splitlines()

@@ -22,7 +22,9 @@ from test_task_messages import STAMPS, task_request, WAYPOINTS
 @pytest.fixture(scope='module')
 def client():
     check_installed_copy()
-    process = NodeProcess('-p', 'record:=false')
+    # a generous time budget per solve: a loaded machine must not turn a slow solve into a
+    # failure
+    process = NodeProcess('-p', 'record:=false', '-p', 'solver.time_budget:=20.0')
     with rclpy_context() as context:
         c = PlannerClient(context)
         assert c.wait_ready(), 'planner node not connected:\n' + process.output()

@@ -312,7 +312,7 @@ def frozen_path_bound(result, H_path, mc):
     return result.objective + float(result.dJ_dmc @ s) + 0.5 * float(s @ H_path @ s)
 
 
-def repair(solver, mc, results, reference, stage=''):
+def repair(solver, mc, results, reference, stage='', mode='fixed'):
     """
     Solve again the moves whose solve at mc failed or ended above the frozen-path bound.
 
@@ -333,6 +333,8 @@ def repair(solver, mc, results, reference, stage=''):
         Per move, a solution at other masses and its `path_hessian`: the bound.
     stage : str
         Name of the round for the progress report.
+    mode : {'fixed', 'balanced'}
+        The mode of `results` (balanced: mc is ignored, only failures are solved again).
 
     Returns
     -------
@@ -348,8 +350,9 @@ def repair(solver, mc, results, reference, stage=''):
     if not bad:
         return results, 0
     M = len(ALTERNATIVE_MESHES)
-    again = solver.run([(k, 'fixed', mc, {'initial_nodes': m}) for k in bad
-                        for m in ALTERNATIVE_MESHES], f'{stage}: {len(bad)} moves again')
+    again = solver.run([(k, mode, mc if mode == 'fixed' else None, {'initial_nodes': m})
+                        for k in bad for m in ALTERNATIVE_MESHES],
+                       f'{stage}: {len(bad)} moves again')
     results = list(results)
     for i, k in enumerate(bad):
         solved = [r for r in [results[k]] + again[i * M:(i + 1) * M] if r.success]
@@ -820,14 +823,20 @@ def solve_task(solver, mode, mc=None, *, compare=True, cycle=False):
         results = solver.run(jobs, 'moves' if len(jobs) == K else 'moves and comparisons')
         final, optimal = results[:K], results[K:2 * K]
         unbalanced = results[2 * K:] or (final if compare else [])
+        if optimal:
+            optimal = repair(solver, None, optimal, None, 'per-move optima', 'balanced')[0]
+        if unbalanced and unbalanced is not final:
+            unbalanced = repair(solver, zeros, unbalanced, None, 'unbalanced')[0]
     else:
         optimal = solver.run([(k, 'balanced', None) for k in range(K)], 'per-move optima')
+        optimal = repair(solver, None, optimal, None, 'per-move optima', 'balanced')[0]
         if K == 1:
             # one move: its own optimum is the task's (exactly plan()'s result)
             final, message = optimal, optimal[0].message
             out.counterweights = optimal[0].counterweights
             out.active_bounds = list(optimal[0].active_bounds)
             unbalanced = solver.run([(0, 'fixed', zeros)], 'unbalanced')
+            unbalanced = repair(solver, zeros, unbalanced, None, 'unbalanced')[0]
         else:
             found, unbalanced = _balance(solver, optimal)
             final, message, converged = found.results, found.message, found.success
@@ -871,6 +880,7 @@ def _balance(solver, optimal):
     found = minimise_total(solver, start, reference=reference,
                            mc_max=solver.robot.counterweight_max)
     unbalanced = solver.gather(deferred, 'unbalanced')
+    unbalanced = repair(solver, np.zeros(n), unbalanced, None, 'unbalanced')[0]
     return found, unbalanced
 
 
