@@ -131,8 +131,9 @@ def test_gradient_against_finite_differences(balanced, name):
 @pytest.mark.parametrize('mode', ['balanced', 'fixed'])
 def test_one_move_task_is_plan(mode):
     mc = [0.5, 1.0, 1.5] if mode == 'fixed' else None
-    single = plan(PATH1_START, PATH1_GOAL, 1.0, mode=mode, counterweights=mc)
-    task = plan_task([PATH1_START, PATH1_GOAL], [1.0], mode=mode, counterweights=mc)
+    single = plan(PATH1_START, PATH1_GOAL, 1.0, mode=mode, counterweights=mc, **OPTIONS)
+    task = plan_task([PATH1_START, PATH1_GOAL], [1.0], mode=mode, counterweights=mc,
+                     **OPTIONS)
     assert task.success and single.success
     assert task.objective == single.objective
     assert task.objective_unbalanced == single.objective_unbalanced
