@@ -566,8 +566,9 @@ def design_counterweights(tasks=(), random_moves=None, *, robot=None, executor=N
         Jopt = float(sum(m.objective for m in own)) if all(m.success for m in own) else None
         T_min = min(float(np.min(m.min_tension)) for m in part) if all(
             m.success for m in part) else None
-        reports.append(TaskReport(spec, part, own, J, J0, Jopt, T_min,
-                                  all(m.success and m.tension_feasible for m in part)))
+        reports.append(TaskReport(spec, part, own, J, J0, Jopt, T_min, all(
+            m.success and m.tension_feasible and getattr(m, 'limits_feasible', True)
+            for m in part)))
     return DesignResult(
         success=result.success, status=result.status, message=result.message,
         counterweights=result.counterweights, tasks=reports, objective=result.objective,

@@ -56,6 +56,10 @@ EIGEN_FLOOR = 1e-8
 # meshes (SolverOptions.initial_nodes) and the best solution is kept.
 BOUND_RTOL = 1e-3
 ALTERNATIVE_MESHES = (61, 101, 15)
+# A solve that ran out of its time budget is repeated once with this many times the budget
+# (a loaded machine); an infeasible request (the limits cannot be kept) is not repeated.
+BUDGET_FACTOR = 4.0
+FINAL_STATUSES = ('infeasible',)
 
 
 class SerialExecutor(Executor):
@@ -319,7 +323,8 @@ def repair(solver, mc, results, reference, stage='', mode='fixed'):
     A fixed-mode solve can converge to another extremal of the BVP, with a higher J than
     the motion of nearby masses gives (seen for long moves at masses far from their own
     optimum). Such moves are solved again from the `ALTERNATIVE_MESHES`, all in one round,
-    and the best successful solution is kept.
+    and the best successful solution is kept; a solve that ran out of its time budget is
+    repeated with `BUDGET_FACTOR` times the budget; an infeasible one is final.
 
     Parameters
     ----------
@@ -346,16 +351,22 @@ def repair(solver, mc, results, reference, stage='', mode='fixed'):
     bounds = [math.inf] * len(results) if reference is None else [
         frozen_path_bound(r, H, mc) for r, H in reference]
     bad = [k for k, (r, bound) in enumerate(zip(results, bounds))
-           if not r.success or r.objective > bound + BOUND_RTOL * abs(bound)]
+           if (not r.success and r.status not in FINAL_STATUSES)
+           or (r.success and r.objective > bound + BOUND_RTOL * abs(bound))]
     if not bad:
         return results, 0
-    M = len(ALTERNATIVE_MESHES)
-    again = solver.run([(k, mode, mc if mode == 'fixed' else None, {'initial_nodes': m})
-                        for k in bad for m in ALTERNATIVE_MESHES],
-                       f'{stage}: {len(bad)} moves again')
+    budget = solver.options['time_budget']
+    jobs, owners = [], []
+    for k in bad:
+        retries = ([{'time_budget': BUDGET_FACTOR * budget}] if results[k].status ==
+                   'time_budget' else [{'initial_nodes': m} for m in ALTERNATIVE_MESHES])
+        jobs += [(k, mode, mc if mode == 'fixed' else None, changes) for changes in retries]
+        owners += [k] * len(retries)
+    again = solver.run(jobs, f'{stage}: {len(bad)} moves again')
     results = list(results)
-    for i, k in enumerate(bad):
-        solved = [r for r in [results[k]] + again[i * M:(i + 1) * M] if r.success]
+    for k in bad:
+        solved = [r for r in [results[k]] + [r for r, o in zip(again, owners) if o == k]
+                  if r.success]
         if solved:
             results[k] = min(solved, key=lambda r: r.objective)
     return results, len(bad)
