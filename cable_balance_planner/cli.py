@@ -10,6 +10,7 @@ import os
 import sys
 import time
 
+from .console import run
 from .core.config import config_from_params, load_config
 from .core.planner import fastest_time, plan
 from .core.report import format_table, limits_of, to_json_dict
@@ -157,8 +158,8 @@ def write_plots(out_dir, result, config):
 
 
 def main_entry():
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point (a closed pipe or Ctrl-C ends it quietly)."""
+    run(main)
 
 
 if __name__ == '__main__':

@@ -129,14 +129,20 @@ def test_late_subscriber_gets_the_last_plan(context, client):
     reply = client.send('plan_request', plan_request(GOAL, START, TF))
     assert reply.level == 'OK'
     late = PlannerClient(context, name='cbp_late_subscriber')
+    last = reply.values['request_id']
+
+    def ids():
+        return [{kv.key: kv.value for kv in a.status[0].values}['request_id']
+                for a in late.received['plan_status']]
     try:
-        assert late.spin_until(lambda: all(late.received.values()), 20.0), \
+        assert late.spin_until(lambda: all(late.received.values()) and last in ids(), 20.0), \
             {k: len(v) for k, v in late.received.items()}
-        assert all(len(v) == 1 for v in late.received.values())   # depth 1: the last plan
+        late.spin_for(0.5)
+        # plan outputs: depth 1, the last plan
+        assert all(len(late.received[name]) == 1 for name in PLAN_OUTPUTS)
         assert stamp_ns(late.received['pulley_trajectory'][0].header) == stamp_ns(reply.header)
-        status = late.received['plan_status'][0].status[0]
-        assert {kv.key: kv.value for kv in status.values}['request_id'] == \
-            reply.values['request_id']
+        # plan_status: a deep history (1000), so the statuses so far, in order, up to the last
+        assert ids() == [str(k) for k in range(1, int(last) + 1)]
     finally:
         late.destroy()
 
@@ -173,6 +179,21 @@ def test_bad_request_gets_error_and_node_keeps_serving(client, case):
     assert client.send('plan_request', plan_request(START, GOAL, TF)).level == 'OK'
 
 
+def test_control_characters_from_messages_are_escaped(client, planner):
+    reply = client.send('plan_request', plan_request(START, GOAL, TF,
+                                                     frame_id='world\n[INFO] forged\x1b[2J'))
+    assert reply.level == 'ERROR'
+    assert reply.status.message == (
+        "bad request: plan_request is in frame 'world\\n[INFO] forged\\x1b[2J', but the "
+        "planner works in 'world' (parameter frame_id; an empty frame_id means it)")
+    client.spin_for(0.3)
+    lines = planner.output().splitlines()
+    assert not any(line.startswith('[INFO] forged') for line in lines)
+    assert any(line.endswith("frame 'world\\n[INFO] forged\\x1b[2J', but the planner works "
+                             "in 'world' (parameter frame_id; an empty frame_id means it)")
+               for line in lines)
+
+
 def test_requests_are_queued_and_served_in_order(client):
     first = client.sent + 1
     before = {name: len(client.received[name]) for name in client.received}
@@ -199,6 +220,8 @@ def test_requests_are_queued_and_served_in_order(client):
     ('pulley_trajectory_fields', ['positions', 'torque'], 'unknown field'),
     ('stamp_policy', 'later', 'stamp_policy must be one of'),
     ('record', True, 'read-only'),
+    ('max_final_time', -1.0, 'out of range'),
+    ('max_samples', 1, 'out of range'),
 ])
 def test_invalid_parameter_is_rejected_and_previous_value_kept(client, name, value, match):
     previous = client.get_parameters(name)
@@ -309,7 +332,7 @@ def test_shutdown_while_solving(context):
 
 @pytest.mark.parametrize('args, match', [
     (['-p', 'mode:=foo'], 'mode must be one of'),
-    (['-p', 'final_time:=2'], "expecting type 'DOUBLE'"),
+    (['-p', 'final_time:=fast'], "expecting type 'DOUBLE'"),   # an integer is accepted
     (['-p', 'sample_rate:=-5.0'], 'sample_rate'),
 ])
 def test_invalid_start_up_parameters_exit_2(args, match):

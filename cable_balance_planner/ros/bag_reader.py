@@ -17,8 +17,9 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 import yaml
 
-from .bag_format import bag_metadata, dump_yaml, LIBRARY, MCAP_MAGIC, METADATA_FILE
-from .bag_format import parse_qos_profiles, PROFILE, write_metadata_file
+from .bag_format import bag_metadata, dump_yaml, fix_summary_file, LIBRARY, MCAP_MAGIC
+from .bag_format import METADATA_FILE, parse_qos_profiles, PROFILE, ROSBAG2_RECORD
+from .bag_format import write_metadata_file
 
 
 # --- reading, rebuilding, repairing --------------------------------------------------------
@@ -87,6 +88,8 @@ class McapContents:
     messages : list of mcap.records.Message
         In file order.
     metadata : list of mcap.records.Metadata
+    metadata_positions : list of int
+        For each metadata record, the number of messages before it in the file.
     complete : bool
         The file ends with a footer (it was closed); False after a crash.
     valid_bytes : int
@@ -98,6 +101,7 @@ class McapContents:
         self.header = None
         self.schemas, self.channels = {}, {}
         self.messages, self.metadata = [], []
+        self.metadata_positions = []
         self.complete = False
         self.valid_bytes = 0
 
@@ -179,6 +183,7 @@ def read_mcap(path):
                 out.messages.append(record)
             elif isinstance(record, Metadata):
                 out.metadata.append(record)
+                out.metadata_positions.append(len(out.messages))
             elif isinstance(record, Footer):
                 break
     except EndOfFile:
@@ -249,12 +254,18 @@ def repair_bag(bag):
                 channel_ids = {cid: writer.register_channel(
                     c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0),
                     dict(c.metadata)) for cid, c in sorted(contents.channels.items())}
+                for record in contents.metadata:    # the node's parameters records
+                    if record.name != ROSBAG2_RECORD:
+                        writer.add_metadata(record.name, dict(record.metadata))
                 for m in contents.messages:
                     writer.add_message(channel_ids[m.channel_id], m.log_time, m.data,
                                        m.publish_time, m.sequence)
                 writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(metadata)})
                 writer.finish()
                 stream.flush()
+            fix_summary_file(tmp)
+            with open(tmp, 'rb') as stream:
+                os.fsync(stream.fileno())
                 os.fsync(stream.fileno())
             os.replace(tmp, mcap_path)
         except OSError as error:
