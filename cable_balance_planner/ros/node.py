@@ -145,6 +145,9 @@ def parse_task(topic, msg, params):
     if topic == 'goal_pose':
         return Task((None, messages.parse_goal_pose(msg, params['frame_id'])),
                     (0.0, float(params['final_time'])))
+    if task_messages.is_task_request(msg):          # K + 1 > 2 points: a task of K moves
+        waypoints, times = task_messages.parse_task_request(msg, params['frame_id'])
+        return Task(tuple(waypoints), tuple(np.concatenate([[0.0], np.cumsum(times)])))
     start, goal, final_time = messages.parse_plan_request(msg, params['frame_id'])
     return Task((start, goal), (0.0, final_time))
 

@@ -16,6 +16,7 @@ request.
 
 import math
 
+import numpy as np
 from std_msgs.msg import Header
 
 from . import messages
@@ -144,30 +145,34 @@ def serve_task(node, request):
     """
     Plan a task request and publish it: the node's path for a request of K + 1 > 2 points.
 
-    Uses the node's current configuration and its publishing helpers, so the outputs,
-    their header, the recording and the status follow the same rules as a two-point plan.
-    The single-move solves run in the node's worker thread, one after the other.
+    ``request.task`` holds the waypoints and their cumulative times (parsed and checked
+    against ``max_final_time`` and ``max_samples`` on receipt). Uses the node's current
+    configuration and its publishing helpers, so the outputs, their header, the recording
+    and the status follow the same rules as a two-point plan. The single-move solves run
+    in the node's worker thread, one after the other.
     """
     config = node._config
     p = config.params
+    waypoints, stamps = request.task.waypoints, request.task.times
     try:
-        waypoints, times = parse_task_request(request.msg, p['frame_id'])
         counterweights = (p['counterweights'] or None) if p['mode'] == 'fixed' else None
-        result = plan_task(waypoints, times, mode=p['mode'], counterweights=counterweights,
-                           robot=config.robot, compare=p['compare'],
-                           **config.options.__dict__)
+        result = plan_task(waypoints, np.diff(stamps), mode=p['mode'],
+                           counterweights=counterweights, robot=config.robot,
+                           compare=p['compare'], **config.options.__dict__)
     except ValueError as error:
-        node._publish_status(request, 'ERROR', f'bad request: {error}')
+        node._answer(request, 'ERROR', f'bad request: {error}')
         return
     values = task_values(result)
     if not result.success:
-        node._publish_status(request, 'ERROR',
-                             f'task failed ({result.status}): {result.message}', values)
+        node._answer(request, 'ERROR', f'task failed ({result.status}): {result.message}',
+                     values)
         return
     slack = slack_report(result)
     if slack and p['reject_slack_plans']:
-        node._publish_status(request, 'ERROR', f'plan not published: {slack} '
-                             '(parameter reject_slack_plans)', values)
+        node._answer(request, 'ERROR', f'plan not published: {slack} '
+                     '(parameter reject_slack_plans)', values)
+        return
+    if request.answered:            # given up at shutdown meanwhile
         return
     trajectory = result.sample_rate(p['sample_rate'])
     header = Header(stamp=node._stamp(p['stamp_policy']), frame_id=p['frame_id'])
@@ -175,5 +180,5 @@ def serve_task(node, request):
     node._start = result.goal.copy()
     values['samples'] = trajectory.t.size
     notes = [] if slack is None else [f'WARNING {slack}']
-    node._publish_status(request, 'WARN' if slack else 'OK',
-                         '; '.join([describe_task(result)] + notes), values, header)
+    node._answer(request, 'WARN' if slack else 'OK',
+                 '; '.join([describe_task(result)] + notes), values, header)
