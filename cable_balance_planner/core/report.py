@@ -1,4 +1,4 @@
-"""Plain-data views of a PlanResult: the JSON object of DESIGN.md and the result table."""
+"""Plain-data views of a PlanResult: the JSON object (doc/cli.md) and the result table."""
 
 import math
 
@@ -57,7 +57,7 @@ def limits_of(robot):
 
 
 def to_json_dict(result, samples=101):
-    """Return the JSON object of the offline planner (DESIGN.md), with the trajectory."""
+    """Return the JSON object of the offline planner (doc/cli.md), with the trajectory."""
     out = summary(result)
     if result.success:
         tr = result.sample(samples)

@@ -901,7 +901,7 @@ def _fmt(X):
 
 def task_summary(result, samples=None):
     """
-    Return the JSON object of a task (DESIGN.md, "Tasks").
+    Return the JSON object of a task (doc/tasks.md).
 
     Parameters
     ----------
