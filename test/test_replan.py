@@ -276,3 +276,54 @@ def test_help_without_the_ros_extra(no_ros):
                           capture_output=True, text=True, timeout=60, env=no_ros)
     assert proc.returncode == 0 and proc.stderr == ''
     assert proc.stdout.startswith('usage: cable-balance-replay')
+
+
+# --- a fresh recording of the real node ----------------------------------------------------
+
+def test_replan_passes_on_a_fresh_recording_of_the_node(tmp_path):
+    """
+    A four-cable robot, a burst with dropped requests, a malformed one, a parameter change.
+
+    No --config: the bag's parameters records give the robot and the changed mass.
+    """
+    from planner_client import goal_pose as pose_msg, NodeProcess, PlannerClient
+    from planner_client import plan_request as request_msg, rclpy_context
+
+    params = tmp_path / 'four.yaml'
+    params.write_text(config.params_to_yaml({
+        'robot.anchors': ANCHORS, 'robot.mass': 2.5, 'queue_size': 1, 'start_position': S,
+        'compare': False}))
+    node = NodeProcess('--params-file', str(params), '-p', f'record_dir:={tmp_path / "rec"}')
+    try:
+        with rclpy_context() as context:
+            client = PlannerClient(context)
+            try:
+                assert client.wait_ready(120), node.output()
+                for a, b in ((S, G1), (G1, G2), (G2, G3), (G3, S)):
+                    client.pubs['plan_request'].publish(request_msg(a, b, 1.0))
+                malformed = request_msg(S, G1, 1.0)
+                malformed.points = malformed.points[:1]
+                client.pubs['plan_request'].publish(malformed)
+                assert client.spin_until(lambda: len(client.received['plan_status']) >= 5,
+                                         120), node.output()
+                assert all(r.successful for r in client.set_parameters({'robot.mass': 3.0}))
+                client.pubs['goal_pose'].publish(pose_msg(G4))
+                assert client.spin_until(lambda: len(client.received['plan_status']) >= 6,
+                                         120), node.output()
+            finally:
+                client.destroy()
+    finally:
+        assert node.stop() == 0, node.output()
+    (bag,) = (tmp_path / 'rec').iterdir()
+    proc = subprocess.run([sys.executable, '-m', 'cable_balance_planner.ros.replay',
+                           '--replan', str(bag)], capture_output=True, text=True, timeout=300)
+    assert (proc.returncode, proc.stderr) == (0, ''), proc.stdout
+    lines = proc.stdout.splitlines()[1:-1]
+    assert [line.split()[1] for line in lines] == ['plan_request'] * 5 + ['goal_pose']
+    assert lines[0].endswith(' ok') and lines[-1].endswith(' ok')     # 4 cables; then 3 kg
+    assert lines[4].endswith(' rejected as a bad request: not re-planned')
+    dropped = sum(line.endswith(' skipped: dropped (queue full)') for line in lines)
+    assert dropped >= 2 and all(line.endswith((' ok', 'dropped (queue full)'))
+                                for line in lines[:4])
+    last = proc.stdout.splitlines()[-1]
+    assert last.startswith(f'6 requests: {6 - dropped - 1} ok, 0 differ; not compared: ')

@@ -665,8 +665,10 @@ def classify(request):
     message, solver_status = rec.message, rec.values.get('status', '')
     if 'dropped' in message or 'queue full' in message:
         return 'dropped'
+    if 'shut down' in message:          # not planned, or not finished, at shutdown
+        return 'shutdown'
     if message.startswith('not planned'):
-        return 'shutdown' if 'shut down' in message else 'not planned'
+        return 'not planned'
     if message.startswith('bad request') or request.goal is None:
         return 'malformed'
     if 'reject_slack_plans' in message or message.startswith('plan not published'):
