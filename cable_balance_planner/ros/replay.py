@@ -36,8 +36,8 @@ COUNTERWEIGHTS = f'/{NODE}/counterweights'
 END_EFFECTOR_TRAJECTORY = f'/{NODE}/end_effector_trajectory'
 DIAGNOSTIC_ERROR = 2
 # Discovery before playing (s): the graph must stay unchanged this long, within the timeout.
-# Fast DDS on loopback was measured to match a subscriber that already runs 0.0-2.3 s after
-# the publisher was created (1.1-1.6 s typically, on a loaded 2-core machine).
+# Fast DDS on loopback was measured to match a subscriber that already runs 0.0-2.6 s after
+# the publisher was created, on a loaded 2-core machine (benchmarks/bench_discovery.py).
 DISCOVERY_SETTLE = 3.0
 DISCOVERY_TIMEOUT = 10.0
 POLL_PERIOD = 0.02
