@@ -56,6 +56,10 @@ EIGEN_FLOOR = 1e-8
 # meshes (SolverOptions.initial_nodes) and the best solution is kept.
 BOUND_RTOL = 1e-3
 ALTERNATIVE_MESHES = (61, 101, 15)
+# A solve that ran out of its time budget is repeated once with this many times the budget
+# (a loaded machine); an infeasible request (the limits cannot be kept) is not repeated.
+BUDGET_FACTOR = 4.0
+FINAL_STATUSES = ('infeasible',)
 
 
 class SerialExecutor(Executor):
@@ -312,14 +316,15 @@ def frozen_path_bound(result, H_path, mc):
     return result.objective + float(result.dJ_dmc @ s) + 0.5 * float(s @ H_path @ s)
 
 
-def repair(solver, mc, results, reference, stage=''):
+def repair(solver, mc, results, reference, stage='', mode='fixed'):
     """
     Solve again the moves whose solve at mc failed or ended above the frozen-path bound.
 
     A fixed-mode solve can converge to another extremal of the BVP, with a higher J than
     the motion of nearby masses gives (seen for long moves at masses far from their own
     optimum). Such moves are solved again from the `ALTERNATIVE_MESHES`, all in one round,
-    and the best successful solution is kept.
+    and the best successful solution is kept; a solve that ran out of its time budget is
+    repeated with `BUDGET_FACTOR` times the budget; an infeasible one is final.
 
     Parameters
     ----------
@@ -333,6 +338,8 @@ def repair(solver, mc, results, reference, stage=''):
         Per move, a solution at other masses and its `path_hessian`: the bound.
     stage : str
         Name of the round for the progress report.
+    mode : {'fixed', 'balanced'}
+        The mode of `results` (balanced: mc is ignored, only failures are solved again).
 
     Returns
     -------
@@ -344,15 +351,22 @@ def repair(solver, mc, results, reference, stage=''):
     bounds = [math.inf] * len(results) if reference is None else [
         frozen_path_bound(r, H, mc) for r, H in reference]
     bad = [k for k, (r, bound) in enumerate(zip(results, bounds))
-           if not r.success or r.objective > bound + BOUND_RTOL * abs(bound)]
+           if (not r.success and r.status not in FINAL_STATUSES)
+           or (r.success and r.objective > bound + BOUND_RTOL * abs(bound))]
     if not bad:
         return results, 0
-    M = len(ALTERNATIVE_MESHES)
-    again = solver.run([(k, 'fixed', mc, {'initial_nodes': m}) for k in bad
-                        for m in ALTERNATIVE_MESHES], f'{stage}: {len(bad)} moves again')
+    budget = solver.options['time_budget']
+    jobs, owners = [], []
+    for k in bad:
+        retries = ([{'time_budget': BUDGET_FACTOR * budget}] if results[k].status ==
+                   'time_budget' else [{'initial_nodes': m} for m in ALTERNATIVE_MESHES])
+        jobs += [(k, mode, mc if mode == 'fixed' else None, changes) for changes in retries]
+        owners += [k] * len(retries)
+    again = solver.run(jobs, f'{stage}: {len(bad)} moves again')
     results = list(results)
-    for i, k in enumerate(bad):
-        solved = [r for r in [results[k]] + again[i * M:(i + 1) * M] if r.success]
+    for k in bad:
+        solved = [r for r in [results[k]] + [r for r, o in zip(again, owners) if o == k]
+                  if r.success]
         if solved:
             results[k] = min(solved, key=lambda r: r.objective)
     return results, len(bad)
@@ -820,14 +834,20 @@ def solve_task(solver, mode, mc=None, *, compare=True, cycle=False):
         results = solver.run(jobs, 'moves' if len(jobs) == K else 'moves and comparisons')
         final, optimal = results[:K], results[K:2 * K]
         unbalanced = results[2 * K:] or (final if compare else [])
+        if optimal:
+            optimal = repair(solver, None, optimal, None, 'per-move optima', 'balanced')[0]
+        if unbalanced and unbalanced is not final:
+            unbalanced = repair(solver, zeros, unbalanced, None, 'unbalanced')[0]
     else:
         optimal = solver.run([(k, 'balanced', None) for k in range(K)], 'per-move optima')
+        optimal = repair(solver, None, optimal, None, 'per-move optima', 'balanced')[0]
         if K == 1:
             # one move: its own optimum is the task's (exactly plan()'s result)
             final, message = optimal, optimal[0].message
             out.counterweights = optimal[0].counterweights
             out.active_bounds = list(optimal[0].active_bounds)
             unbalanced = solver.run([(0, 'fixed', zeros)], 'unbalanced')
+            unbalanced = repair(solver, zeros, unbalanced, None, 'unbalanced')[0]
         else:
             found, unbalanced = _balance(solver, optimal)
             final, message, converged = found.results, found.message, found.success
@@ -871,6 +891,7 @@ def _balance(solver, optimal):
     found = minimise_total(solver, start, reference=reference,
                            mc_max=solver.robot.counterweight_max)
     unbalanced = solver.gather(deferred, 'unbalanced')
+    unbalanced = repair(solver, np.zeros(n), unbalanced, None, 'unbalanced')[0]
     return found, unbalanced
 
 
@@ -880,7 +901,7 @@ def _fmt(X):
 
 def task_summary(result, samples=None):
     """
-    Return the JSON object of a task (DESIGN.md, "Tasks").
+    Return the JSON object of a task (doc/tasks.md).
 
     Parameters
     ----------

@@ -36,8 +36,8 @@ COUNTERWEIGHTS = f'/{NODE}/counterweights'
 END_EFFECTOR_TRAJECTORY = f'/{NODE}/end_effector_trajectory'
 DIAGNOSTIC_ERROR = 2
 # Discovery before playing (s): the graph must stay unchanged this long, within the timeout.
-# Fast DDS on loopback was measured to match a subscriber that already runs 0.0-2.3 s after
-# the publisher was created (1.1-1.6 s typically, on a loaded 2-core machine).
+# Fast DDS on loopback was measured to match a subscriber that already runs 0.0-2.6 s after
+# the publisher was created, on a loaded 2-core machine (benchmarks/bench_discovery.py).
 DISCOVERY_SETTLE = 3.0
 DISCOVERY_TIMEOUT = 10.0
 POLL_PERIOD = 0.02
@@ -665,8 +665,10 @@ def classify(request):
     message, solver_status = rec.message, rec.values.get('status', '')
     if 'dropped' in message or 'queue full' in message:
         return 'dropped'
+    if 'shut down' in message:          # not planned, or not finished, at shutdown
+        return 'shutdown'
     if message.startswith('not planned'):
-        return 'shutdown' if 'shut down' in message else 'not planned'
+        return 'not planned'
     if message.startswith('bad request') or request.goal is None:
         return 'malformed'
     if 'reject_slack_plans' in message or message.startswith('plan not published'):
