@@ -38,10 +38,10 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ..core.config import check_fields, JOINT_FIELDS  # noqa: F401 (check_fields: API)
 from ..core.report import reduction_percent
 
 # Point fields of a JointTrajectory, in message order.
-JOINT_FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
 END_EFFECTOR_JOINT = 'end_effector'
 # Name of the DiagnosticStatus of ~/plan_status.
 STATUS_NAME = 'cable_balance_planner: plan'
@@ -442,26 +442,3 @@ def parse_plan_request(msg, frame_id):
     start = _position(msg.points[0].transforms[0].translation, 'plan_request start')
     goal = _position(msg.points[1].transforms[0].translation, 'plan_request goal')
     return start, goal, tf
-
-
-def check_fields(fields):
-    """
-    Return `fields` as a tuple if it is a valid choice of pulley_trajectory point fields.
-
-    Raises
-    ------
-    ValueError
-        For an empty choice, an unknown name or a repeated name.
-
-    """
-    fields = tuple(fields or ())
-    if not fields:
-        raise ValueError('pulley_trajectory_fields must name at least one of '
-                         f'{", ".join(JOINT_FIELDS)}')
-    unknown = [f for f in fields if f not in JOINT_FIELDS]
-    if unknown:
-        raise ValueError(f'pulley_trajectory_fields: unknown field(s) {", ".join(unknown)}; '
-                         f'choose from {", ".join(JOINT_FIELDS)}')
-    if len(set(fields)) != len(fields):
-        raise ValueError('pulley_trajectory_fields must not repeat a field')
-    return fields
