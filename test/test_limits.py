@@ -3,9 +3,9 @@ Physical limits inside the optimal control: the constrained control law and its 
 
 The comparisons with the independent direct method (the floor among them) are in
 test_limits_crosscheck.py; these tests check the pieces: the control law is the minimiser
-of the augmented Hamiltonian, its Jacobians are exact, the limits hold on a dense sampling, the sensitivity -mu(tf) is the
-derivative of re-solved objectives, and plans without an active limit are exactly the
-unconstrained optimum.
+of the augmented Hamiltonian, its Jacobians are exact, the limits hold on a dense
+sampling, the sensitivity -mu(tf) is the derivative of re-solved objectives, and plans
+without an active limit are exactly the unconstrained optimum.
 """
 
 import math
@@ -207,3 +207,9 @@ def test_solve_time_is_the_whole_call_and_the_budget_covers_the_comparison():
     result = plan(*PATH1, time_budget=2.0)
     assert result.success and result.objective_unbalanced is not None
     assert 0.0 < result.compare_time_ms < result.solve_time_ms
+
+
+def test_initial_mesh_larger_than_the_mesh_limit_is_refused():
+    with pytest.raises(ValueError, match=r'^initial_nodes \(100000\) must not exceed '
+                                         r'max_nodes \(3000\)$'):
+        plan(*PATH1, initial_nodes=100000)

@@ -70,6 +70,9 @@ class SolverOptions:
             if isinstance(value, bool) or int(value) != value or value < low:
                 raise ValueError(f'{name} must be an integer >= {low}, got {value}')
             object.__setattr__(self, name, int(value))
+        if self.initial_nodes > self.max_nodes:
+            raise ValueError(f'initial_nodes ({self.initial_nodes}) must not exceed max_nodes '
+                             f'({self.max_nodes})')
         if not isinstance(self.exact_jacobians, bool):
             raise ValueError('exact_jacobians must be True or False, got '
                              f'{self.exact_jacobians!r}')
