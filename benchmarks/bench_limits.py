@@ -17,28 +17,17 @@ Tasks: the paper's Path 1 balanced and fixed with ``min_tension: 5`` and fixed w
 import argparse
 import math
 import os
-import statistics
 import sys
-import time
 
 from cable_balance_planner import plan, RobotParameters
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 import direct_reference as ref  # noqa: E402, I100
+from bench_solve import median_time  # noqa: E402, I100 (this folder: the same timing)
 
 PATH1 = ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0)
 OFF = RobotParameters().without_limits()
-
-
-def median_time(fn, repeat):
-    """Return (median seconds, last result) of `repeat` calls of fn."""
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
 
 
 def peak_torque(task, mode):
