@@ -1,8 +1,8 @@
 """
-Sample recordings for the recorder and replay tests: messages of the DESIGN.md types.
+Sample recordings for the recorder and replay tests: messages of the node's types (doc/node.md).
 
 The messages are built here from `plan` results, independently of the node, the way
-DESIGN.md describes the node's interface (one status per request with key/values,
+doc/node.md describes the node's interface (one status per request with key/values,
 latched outputs with the same header stamp).
 """
 

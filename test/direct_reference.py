@@ -1,8 +1,8 @@
 """
 Independent direct-method reference solver for the cable-robot balancing problem.
 
-This module is a test oracle.  It states the model of Vezvari & Nikoobin (2017), as clarified
-by ``shared/reference/MODEL_NOTES.md``, on its own in CasADi, and solves the optimal-control
+This module is a test oracle.  It states the model of Vezvari & Nikoobin (2017), with the
+readings of its formulas given below, on its own in CasADi, and solves the optimal-control
 problem with a *direct* method (discretise, then optimise with IPOPT).  It does not use the
 planner package, so the tests can compare the planner's indirect (Pontryagin + ``solve_bvp``)
 objective with an independently computed one.
