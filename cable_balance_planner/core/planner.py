@@ -10,7 +10,7 @@ from .bvp import active_set, budget_message, SolverOptions
 from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                            solve_with_limits)
 from .direct import fastest_coarse_time, prepare, solve_coarse
-from .guess import coarse_guess, minimum_jerk
+from .guess import coarse_guess
 from .limit_check import check_limits, dense_times, violation_message
 from .limits import ConstrainedSystem, limit_kinds
 from .model import RobotModel
@@ -317,7 +317,7 @@ def _rebalance(fixed, system, model, options, deadline):
                      'balanced')
     if not result.success:
         return None
-    check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+    check = _dense_check(result)
     return _with_check(result, check) if check.feasible else None
 
 
@@ -351,7 +351,7 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
     result = _result(bvp, system, model, start, goal, final_time, mode)
     constrained, unconstrained_violation = None, None
     if result.success:
-        check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+        check = _dense_check(result)
         if check.feasible:
             return _with_check(result, check)
         unconstrained_violation = violation_message(check.worst)
@@ -399,7 +399,7 @@ def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadli
     result.constrained = True
     if not result.success:
         return result
-    check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+    check = _dense_check(result)
     if not check.feasible:
         result.success, result.status = False, 'limits'
         result.message = ('the solution with the limits still violates them: '
@@ -437,7 +437,7 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
                      mc_max=robot.counterweight_max)
     result = _result(bvp, system, model, start, goal, final_time, mode)
     if result.success:
-        check = check_limits(robot, result.evaluate(dense_times(result.mesh)))
+        check = _dense_check(result)
         if check.feasible:
             return _with_check(result, check)
         guess = bvp
@@ -493,6 +493,11 @@ def _clip_masses(mc, robot):
     return np.clip(np.asarray(mc, dtype=float), 0.0, robot.counterweight_max)
 
 
+def _dense_check(result):
+    """Check the robot's limits on a dense sampling of a successful result (LimitCheck)."""
+    return check_limits(result.robot, result.evaluate(dense_times(result.mesh)))
+
+
 def _with_check(result, check):
     """Attach the dense limit check to a result."""
     result.limit_check = check
@@ -501,16 +506,6 @@ def _with_check(result, check):
     result.max_abs_torque = check.max_abs_torque
     result.max_tension = check.max_tension_per_cable
     return result
-
-
-def _guess_objective(model, start, goal, final_time, mc):
-    """J of the minimum-jerk motion (inverse dynamics): a scale for the barrier weight."""
-    t = np.linspace(0.0, final_time, 41)
-    n = model.robot.n_cables
-    tau = model.inverse_dynamics(*minimum_jerk(start, goal, final_time, t),
-                                 np.zeros(n) if mc is None else mc)
-    power = np.sum(tau ** 2, axis=0)
-    return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
 
 
 def fastest_time(start, goal, *, mode='balanced', counterweights=None, robot=None, tol=1e-3,
