@@ -10,6 +10,7 @@ Failures are reported as a status word and a message, never raised.
 """
 
 from dataclasses import dataclass
+import os
 import time
 
 import numpy as np
@@ -223,7 +224,9 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
                             fun_jac=fun_jac if exact else None,
                             bc_jac=bc_jac if exact else None, tol=options.tol,
                             bc_tol=options.bc_tol,
-                            max_nodes=max_nodes or options.max_nodes)
+                            max_nodes=max_nodes or options.max_nodes,
+                            verbose=int(os.environ.get('CABLE_BALANCE_PLANNER_BVP_VERBOSE',
+                                                       '0')))
     except _BudgetExceeded:
         return BVPSolution('time_budget', budget_message(options), None, mc, free, 0, 0)
     mc_out = full_mc(sol.p if k else None)

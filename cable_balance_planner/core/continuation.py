@@ -13,6 +13,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .bvp import active_set, budget_message, BVPSolution, solve_fixed_set
+from .exact import floor_holds, solve_exact
 from .guess import best_counterweights, initial_guess, minimum_jerk, rescale_time
 from .limits import ConstrainedSystem
 from .pmp import N_CORE
@@ -234,13 +235,18 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
 
 def solve_with_limits(robot, model, start, goal, final_time, options, deadline, J_ref, *,
                       mc_fixed=None, mc_max=np.inf, guess=None, delta_fraction=DELTA_FRACTION,
-                      ladder=BARRIER_LADDER):
+                      ladder=BARRIER_LADDER, exact_first=False):
     """
-    Solve the problem with the robot's limits by continuation in the barrier weight.
+    Solve the problem with the robot's limits: the exact law, by barrier continuation.
 
-    Every step is the smooth BVP of `limits.ConstrainedSystem` with the weight
-    w = eps J_ref / tf for eps along `BARRIER_LADDER`, started from the step before; a
-    failed step is retried from the last success through intermediate weights.
+    The answer is the solution with the exact control law of the mixed limits
+    (`exact.solve_exact`): tried from the guess first (`exact_first`), else from the first
+    step of the barrier continuation, whose smooth BVPs (`limits.ConstrainedSystem` with
+    the weight w = eps J_ref / tf) have a larger basin. If the floor is active, its
+    barrier goes on along `ladder` (the mixed limits exact), each step started from the
+    one before. Where the exact law does not converge, the barrier continuation goes on
+    for every limit; a failed step is retried from the last success through intermediate
+    weights.
 
     Parameters
     ----------
@@ -268,6 +274,9 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         delta of the relaxed barrier relative to eps.
     ladder : tuple of float
         The eps of the steps, decreasing.
+    exact_first : bool
+        Try the exact law of the mixed limits (`exact.solve_exact`) from the guess before
+        any barrier step (for a guess close to the solution: the unconstrained optimum).
 
     Returns
     -------
@@ -279,8 +288,8 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
     attempt_nodes = min(BARRIER_NODES, options.max_nodes)
     tf = final_time
 
-    def system_at(eps):
-        return ConstrainedSystem(robot, eps * J_ref / tf, delta_fraction * eps)
+    def system_at(eps, exact=False):
+        return ConstrainedSystem(robot, eps * J_ref / tf, delta_fraction * eps, exact=exact)
 
     if guess is not None and guess.sol is not None:
         t, y, mc, free = guess.sol.x, guess.sol.y, guess.mc, guess.free
@@ -295,17 +304,17 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
                                                                    bool)
         y = initial_guess(system_at(ladder[0]), model, start, goal, tf, mc, t)
     state = {'t': t, 'y': y, 'mc': mc, 'free': free, 'eps': None, 'iterations': 0,
-             'history': [], 'best': None}
+             'history': [], 'best': None, 'exact': False}
 
     def step(eps):
-        system = system_at(eps)
+        system = system_at(eps, state['exact'])
         result = active_set(system, start, goal, state['t'], state['y'], state['mc'],
                             state['free'], options, deadline, balanced=balanced,
                             mc_max=mc_max, max_nodes=attempt_nodes)
         state['iterations'] += result.iterations
         if result.status == 'success':
             state.update(t=result.sol.x, y=result.sol.y, mc=result.mc, free=result.free,
-                         eps=eps, best=(result, system))
+                         eps=eps, best=(result, system), system=system)
             J = objective(system, result.sol.sol, result.mc, result.sol.x)
             state['history'].append((eps, J))
         return result, system
@@ -318,11 +327,30 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         excess = abs(J0 - J1) * e1 / (e0 - e1)      # J_eps - J_0 ~ c eps
         return excess <= BARRIER_ACCURACY * abs(J1) or state['eps'] == ladder[-1]
 
-    # a first step that fails is tried again with a heavier, smoother barrier
-    for eps in (ladder[0], FIRST_FALLBACK_EPS):
-        result, system = step(eps)
-        if result.status in ('success', 'time_budget'):
-            break
+    # the exact law of the mixed limits: first from the guess (when asked), else from
+    # the first barrier step
+    polished = None
+    if exact_first:
+        polished = _exact_polish(robot, start, goal, state, options, deadline, balanced,
+                                 mc_max, attempt_nodes, system_at(ladder[0]))
+        state['eps'] = ladder[0]
+    if polished is None:
+        # a first step that fails is tried again with a heavier, smoother barrier
+        for eps in (ladder[0], FIRST_FALLBACK_EPS):
+            result, system = step(eps)
+            if result.status in ('success', 'time_budget'):
+                break
+        if result.status == 'success':
+            polished = _exact_polish(robot, start, goal, state, options, deadline, balanced,
+                                     mc_max, attempt_nodes, system)
+    if polished is not None:
+        result, system = polished
+        if system.floor_weight == 0.0:
+            return polished
+        # the floor is active: its barrier goes on to smaller weights, the mixed limits
+        # exact
+        state.update(exact=True, best=polished, history=[
+            (state['eps'], objective(system, result.sol.sol, result.mc, result.sol.x))])
     for eps in ladder[1:]:
         if result.status != 'success' or accurate():
             break
@@ -345,3 +373,37 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
                           f"eps = {state['eps']:.2g} before {ladder[-1]:g}")
     result.iterations = state['iterations']
     return result, system
+
+
+def _exact_polish(robot, start, goal, state, options, deadline, balanced, mc_max, max_nodes,
+                  barrier):
+    """
+    Solve with the exact control law of the mixed limits from the last solution (`state`).
+
+    First without the floor's barrier: if the floor holds on dense samples of that
+    solution, it is the constrained optimum (no barrier excess at all). Otherwise the
+    floor is active and the exact law is solved again with the floor's barrier of the
+    system `barrier`, for the continuation to go on from.
+
+    Returns
+    -------
+    (BVPSolution, ConstrainedSystem) or None
+        None when the exact law did not converge (the barrier continuation goes on).
+
+    """
+    for floor_weight in (0.0, barrier.floor_weight):
+        result, system = solve_exact(robot, start, goal, state['t'], state['y'], state['mc'],
+                                     state['free'], options, deadline, balanced=balanced,
+                                     mc_max=mc_max, max_nodes=max_nodes,
+                                     weight=barrier.weight, delta=barrier.delta,
+                                     floor_weight=floor_weight)
+        state['iterations'] += result.iterations
+        result.iterations = state['iterations']
+        if result.status != 'success':
+            return None
+        if floor_weight > 0.0 or floor_holds(robot, result):
+            state.update(t=result.sol.x, y=result.sol.y, mc=result.mc, free=result.free)
+            return result, system
+        if barrier.floor_weight == 0.0:
+            return None
+    return None

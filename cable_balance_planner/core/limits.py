@@ -39,6 +39,7 @@ import casadi as ca
 import numpy as np
 
 from . import codegen, dynamics
+from .batch import BatchedFunction
 from .codegen import compile_functions
 from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
                        jacobian_rate, pulley_angles, robot_theta,
@@ -58,6 +59,10 @@ LINE_SEARCH_HALVINGS = 40
 NEWTON_TOL = 1e-8
 # Relative rounding level of the Newton objective, below which the line search accepts.
 ROUNDING = 1e-13
+# Iterations of the exact law's active-set method, and its tolerance on the normalised
+# margins and (relative to the torque scale) the multipliers.
+PDAS_ITERATIONS = 30
+PDAS_TOL = 1e-12
 # Layout of the limit vector `lim` of the compiled functions, before the n torque limits:
 # the barrier weight of each kind (0 for a limit that is off), the deltas, the bounds and the
 # scales of the margins.
@@ -85,57 +90,48 @@ def limit_kinds(robot):
             bool(np.any(np.isfinite(robot.tau_max))), bool(np.isfinite(robot.min_height)))
 
 
-def relaxed_log(s, delta):
-    """phi(s) = -log(s) for s >= delta, its C2 quadratic continuation below delta."""
-    quadratic = 0.5 * ((s - 2.0 * delta) / delta) ** 2 - 0.5 - ca.log(delta)
-    return ca.if_else(s >= delta, -ca.log(ca.fmax(s, delta)), quadratic)
-
-
 def margins(y, tau, mc, robot, lim):
     """
-    Normalised margins g_k of all limits (>= 0 where a limit holds) and their weights.
+    Normalised margins g_k of all limits, >= 0 where a limit holds.
 
     Tensions are measured in units of the end effector's weight m g, torques in units of
     their limit, heights in metres: (T - T_min) / (m g), (T_max - T) / (m g),
     1 - tau / tau_max, 1 + tau / tau_max, (z - z_min) / z_ref. A limit that is off has a
-    far bound and weight zero.
+    far bound (and weight zero). The first 4 n are mixed (control-state) limits, the last
+    is the floor.
 
     Returns
     -------
-    g : casadi.SX, shape (4 n + 1,)
-    weights : list of casadi.SX
-        Barrier weight of each margin.
-    control : list of bool
-        Per margin: True for a mixed (control-state) limit, False for the floor.
+    casadi.SX, shape (4 n + 1,)
 
     """
     X, X_dot, _, _, _ = split_state(y)
-    n = robot.n_cables
     X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
     T = cable_tensions(X, X_dot, X_ddot, tau, mc, robot)
-    tau_max = lim[N_LIM:N_LIM + n]
-    g = ca.vertcat((T - lim[LIM_T_MIN]) / lim[LIM_T_REF], (lim[LIM_T_MAX] - T) / lim[LIM_T_REF],
-                   1.0 - tau / tau_max, 1.0 + tau / tau_max,
-                   (X[2] - lim[LIM_Z_MIN]) / lim[LIM_Z_REF])
-    weights = ([lim[LIM_W_T_MIN]] * n + [lim[LIM_W_T_MAX]] * n + [lim[LIM_W_TAU]] * (2 * n)
-               + [lim[LIM_W_Z]])
-    return g, weights, [True] * (4 * n) + [False]
+    tau_max = lim[N_LIM:N_LIM + robot.n_cables]
+    return ca.vertcat((T - lim[LIM_T_MIN]) / lim[LIM_T_REF],
+                      (lim[LIM_T_MAX] - T) / lim[LIM_T_REF],
+                      1.0 - tau / tau_max, 1.0 + tau / tau_max,
+                      (X[2] - lim[LIM_Z_MIN]) / lim[LIM_Z_REF])
 
 
-def augmented_hamiltonian(y, tau, mc, robot, lim):
-    """H = tau^T tau + sum w_k phi(g_k) + psi_1^T X_dot + psi_2^T X_ddot (eq. 33 + barrier)."""
+def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
+    """
+    H = tau^T tau + psi_1^T X_dot + psi_2^T X_ddot - lam^T g: eq. (33) with the limits.
+
+    lam >= 0 are the multipliers of the margins g >= 0: those of the constrained
+    minimisation of H over tau (`exact_law`), or lam_k = -w phi'(g_k) of the barrier
+    w sum phi(g_k) in the running cost (`barrier_law`), whose gradients in the state are
+    the same terms.
+    """
     X, X_dot, psi_1, psi_2, _ = split_state(y)
-    g, weights, control = margins(y, tau, mc, robot, lim)
-    barrier = 0.0
-    for k, is_control in enumerate(control):
-        delta = lim[LIM_DELTA_U] if is_control else lim[LIM_DELTA_X]
-        barrier += weights[k] * relaxed_log(g[k], delta)
     X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
-    return ca.sumsqr(tau) + barrier + ca.dot(psi_1, X_dot) + ca.dot(psi_2, X_ddot)
+    return (ca.sumsqr(tau) + ca.dot(psi_1, X_dot) + ca.dot(psi_2, X_ddot)
+            - ca.dot(lam, margins(y, tau, mc, robot, lim)))
 
 
 # Names of the compiled functions of `_limit_functions`.
-FUNCTION_NAMES = ('affine', 'inner_jac', 'f', 'f_jac', 'trajectory', 'margins')
+FUNCTION_NAMES = ('affine', 'kkt_jac', 'f', 'f_jac', 'trajectory', 'margins')
 
 
 @lru_cache(maxsize=None)
@@ -150,17 +146,17 @@ def _build_limit_functions(n):
     robot, theta = symbolic_robot(n)
     n_y = N_CORE + n
     y, mc, tau = ca.SX.sym('y', n_y), ca.SX.sym('mc', n), ca.SX.sym('tau', n)
-    lim = ca.SX.sym('lim', N_LIM + n)
+    lam, lim = ca.SX.sym('lam', 4 * n + 1), ca.SX.sym('lim', N_LIM + n)
     X, X_dot, _, psi_2, _ = split_state(y)
-    H = augmented_hamiltonian(y, tau, mc, robot, lim)
+    H = augmented_hamiltonian(y, tau, lam, mc, robot, lim)
     H_tau = ca.gradient(H, tau)
     X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
     f = ca.vertcat(X_dot, X_ddot, -ca.gradient(H, X), -ca.gradient(H, X_dot),
                    -ca.gradient(H, mc))
     J = cable_jacobian(X, robot)
     L_ddot = jacobian_rate(X, X_dot, robot) @ X_dot + J @ X_ddot
-    g, _, _ = margins(y, tau, mc, robot, lim)
-    args = [y, tau, mc, theta, lim]
+    g = margins(y, tau, mc, robot, lim)
+    args = [y, tau, lam, mc, theta, lim]
     # g and psi_2^T X_ddot are affine in tau: g = A tau + b, d(psi_2^T X_ddot)/dtau = q
     zero = ca.DM.zeros(n)
     A = ca.jacobian(g, tau)
@@ -169,10 +165,12 @@ def _build_limit_functions(n):
         ca.Function('affine', [y, mc, theta, lim],
                     [ca.substitute(q, tau, zero), ca.substitute(A, tau, zero),
                      ca.substitute(g, tau, zero)]),
-        ca.Function('inner_jac', args, [ca.jacobian(H_tau, y), ca.jacobian(H_tau, mc)]),
+        # H_tau = 2 tau + q - A^T lam and g at fixed (tau, lam): their state derivatives
+        ca.Function('kkt_jac', args, ca.cse([ca.jacobian(H_tau, y), ca.jacobian(H_tau, mc),
+                                             ca.jacobian(g, y), ca.jacobian(g, mc)])),
         ca.Function('f', args, [f]),
         ca.Function('f_jac', args, ca.cse([ca.jacobian(f, y), ca.jacobian(f, tau),
-                                           ca.jacobian(f, mc)])),
+                                           ca.jacobian(f, lam), ca.jacobian(f, mc)])),
         ca.Function('trajectory', args,
                     [X_ddot, tau, cable_lengths(X, robot), J @ X_dot, L_ddot,
                      pulley_angles(X, robot), cable_tensions(X, X_dot, X_ddot, tau, mc, robot)]),
@@ -251,43 +249,153 @@ def _newton(tau, q, A, b, w, delta):  # noqa: D417 (q, A, b: the terms of the fo
     return x
 
 
-def _batched(array, rows, m, cols):
-    """Reshape a mapped CasADi output (rows, m * cols) to (m, rows, cols)."""
-    return np.asarray(array).reshape(rows, m, cols).transpose(1, 0, 2)
+def _pdas(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
+    """
+    Minimise tau^T tau + q^T tau subject to A tau + b >= 0 at every node, exactly.
+
+    A primal-dual active-set method (Hintermueller, Ito and Kunisch, 2002) vectorised over
+    the nodes: each iteration solves the equality-constrained problem of the working set W
+    (the KKT system of `_kkt_matrix`) and takes as the next W the rows with
+    lam_k - c_k g_k > 0 (c_k = 2 / |A_k|^2), at most n of them. Started from the last
+    active sets it typically stops after one or two iterations.
+
+    Parameters
+    ----------
+    q : ndarray, shape (m, n)
+    A : ndarray, shape (m, k, n)
+    b : ndarray, shape (m, k)
+    active : ndarray of bool, shape (m, k)
+        Working set to start from.
+
+    Returns
+    -------
+    tau : ndarray, shape (m, n)
+    lam : ndarray, shape (m, k)
+        Multipliers (>= 0, zero off the active set).
+    active : ndarray of bool, shape (m, k)
+    converged : ndarray of bool, shape (m,)
+        False where the iterations found no KKT point (an empty feasible set).
+
+    """
+    m, k, n = A.shape
+    tau, lam = np.zeros((m, n)), np.zeros((m, k))
+    active = np.array(active, dtype=bool)
+    converged = np.zeros(m, bool)
+    c = 2.0 / np.maximum(np.einsum('mkn,mkn->mk', A, A), 1e-300)
+    scale = 1.0 + np.max(np.abs(q), axis=1)
+    todo = np.arange(m)
+    for _ in range(PDAS_ITERATIONS):
+        Aa, aa = A[todo], active[todo]
+        x = _solve_batched(_kkt_matrix(Aa, aa),
+                           np.concatenate([-q[todo], -(aa * b[todo])], axis=1))
+        tau[todo], lam[todo] = x[:, :n], x[:, n:]
+        g = np.einsum('mkn,mn->mk', Aa, x[:, :n]) + b[todo]
+        ok = (np.all(x[:, n:] >= -PDAS_TOL * scale[todo, None], axis=1)
+              & np.all(g >= -PDAS_TOL, axis=1))
+        converged[todo[ok]] = True
+        score = x[:, n:] - c[todo] * g
+        new = score > 0.0
+        # at most n rows: the n of the highest score (independent rows, else singular)
+        crowded = np.flatnonzero(new.sum(axis=1) > n)
+        if crowded.size:
+            rank = np.argsort(-score[crowded], axis=1)[:, :n]
+            new[crowded] = False
+            new[crowded[:, None], rank] = True
+        active[todo] = np.where(ok[:, None], aa, new)
+        todo = todo[~ok]
+        if todo.size == 0:
+            break
+    lam = np.where(active, np.maximum(lam, 0.0), 0.0)
+    return tau, lam, active, converged
+
+
+def _kkt_matrix(A, active):
+    """
+    KKT matrix of min tau^T tau + ... s.t. A_W tau + b_W = 0, W = `active`, (m, n+k, n+k).
+
+    Rows: 2 tau - A^T lam (stationarity), A_k tau for k in W, lam_k for k not in W.
+    """
+    m, k, n = A.shape
+    M = np.zeros((m, n + k, n + k))
+    M[:, :n, :n] = 2.0 * np.eye(n)
+    M[:, :n, n:] = -A.transpose(0, 2, 1)
+    M[:, n:, :n] = active[:, :, None] * A
+    M[:, n + np.arange(k), n + np.arange(k)] = ~active
+    return M
+
+
+def _solve_batched(M, rhs):
+    """np.linalg.solve of stacked systems; least squares for the (rare) singular ones."""
+    try:
+        return np.linalg.solve(M, rhs[..., None])[..., 0] if rhs.ndim == 2 else (
+            np.linalg.solve(M, rhs))
+    except np.linalg.LinAlgError:
+        out = np.empty(rhs.shape)
+        for i in range(M.shape[0]):
+            out[i] = np.linalg.lstsq(M[i], rhs[i], rcond=None)[0]
+        return out
+
+
+@lru_cache(maxsize=None)
+def _batched_functions(n):
+    """Return the functions of `_limit_functions`, evaluated at all nodes per call."""
+    functions = _limit_functions(n)
+    shared = {'affine': (False, True, True, True)}
+    return {name: BatchedFunction(f, shared.get(name, (False,) * 3 + (True,) * 3))
+            for name, f in functions.items()}
 
 
 class ConstrainedSystem:
     """
-    The BVP right-hand side with the limits of a robot, for one barrier weight.
+    The BVP right-hand side with the limits of a robot.
 
     Same interface as `CanonicalSystem` (``fun``, ``fun_jac``, ``torques``, ``trajectory``,
-    ``costates_from_torques``), so the solve_bvp machinery of `bvp.py` serves both.
+    ``costates_from_torques``), so the solve_bvp machinery of `bvp.py` serves both. Two
+    control laws:
+
+    - barrier (``exact=False``): the torques minimise the augmented Hamiltonian with the
+      relaxed log barrier w sum phi(g_k) of every limit (`_newton`): smooth, for the
+      first steps of the continuation;
+    - exact (``exact=True``): the torques solve the constrained minimisation of H over tau
+      subject to the mixed limits (`_pdas`), a continuous, piecewise smooth law that
+      switches between arcs. Its Jacobian is that of the active arc (a semismooth Newton
+      method in solve_bvp). The floor, a pure state constraint, keeps its barrier with
+      weight `floor_weight`.
 
     Parameters
     ----------
     robot : RobotParameters
         With at least one finite limit.
     weight : float
-        Barrier weight w, (N m)^2 (the running cost's unit).
+        Barrier weight w of the mixed limits, (N m)^2 (the running cost's unit); not used
+        by the exact law.
     delta : float
         Margin below which the barrier of a mixed limit is quadratic.
     delta_state : float, optional
         The same for the floor (default `delta`).
+    exact : bool
+        The exact control law of the mixed limits.
+    floor_weight : float, optional
+        Barrier weight of the floor (default `weight`; 0 drops the floor's barrier).
 
     """
 
-    def __init__(self, robot, weight, delta, delta_state=None):
+    def __init__(self, robot, weight, delta, delta_state=None, *, exact=False,
+                 floor_weight=None):
         self.robot = robot
-        self.n_cables = robot.n_cables
-        self.n_y = N_CORE + robot.n_cables
+        self.n_cables = n = robot.n_cables
+        self.n_y = N_CORE + n
         self.theta = robot_theta(robot)
-        self.kinds = limit_kinds(robot)
+        self.kinds = kinds = limit_kinds(robot)
         self.weight, self.delta = float(weight), float(delta)
         self.delta_state = float(delta if delta_state is None else delta_state)
-        kinds = self.kinds
-        tau_max = np.where(np.isfinite(robot.tau_max), robot.tau_max, NO_TORQUE_LIMIT)
-        lim = np.zeros(N_LIM + self.n_cables)
-        lim[[LIM_W_T_MIN, LIM_W_T_MAX, LIM_W_TAU, LIM_W_Z]] = [self.weight * k for k in kinds]
+        self.exact = bool(exact)
+        self.floor_weight = float(weight if floor_weight is None else floor_weight)
+        finite_tau = np.isfinite(robot.tau_max)
+        tau_max = np.where(finite_tau, robot.tau_max, NO_TORQUE_LIMIT)
+        lim = np.zeros(N_LIM + n)
+        lim[[LIM_W_T_MIN, LIM_W_T_MAX, LIM_W_TAU, LIM_W_Z]] = (
+            [self.weight * k for k in kinds[:3]] + [self.floor_weight * kinds[3]])
         lim[[LIM_DELTA_U, LIM_DELTA_X]] = self.delta, self.delta_state
         lim[[LIM_T_MIN, LIM_T_MAX, LIM_Z_MIN]] = [
             robot.min_tension if kinds[0] else -NO_TENSION_LIMIT,
@@ -297,21 +405,65 @@ class ConstrainedSystem:
         lim[LIM_Z_REF] = 1.0
         lim[N_LIM:] = tau_max
         self.lim = lim.reshape(-1, 1)
-        n = self.n_cables
         self._w = np.array([lim[LIM_W_T_MIN]] * n + [lim[LIM_W_T_MAX]] * n
                            + [lim[LIM_W_TAU]] * (2 * n) + [lim[LIM_W_Z]])
         self._delta = np.array([self.delta] * (4 * n) + [self.delta_state])
-        self._fns = _limit_functions(self.n_cables)
+        # the mixed limits that are on: the rows of the exact law's problem
+        on = np.concatenate([[kinds[0]] * n, [kinds[1]] * n, finite_tau, finite_tau])
+        self._rows = np.flatnonzero(on)
+        self._fns = _batched_functions(n)
         self._free = CanonicalSystem(robot)
-        self._warm = {}     # number of nodes -> torques of the last call (a warm start)
+        self._warm = {}     # number of nodes -> torques, active set of the last call
 
-    def with_weight(self, weight, delta=None, delta_state=None):
-        """Return the same system with another barrier weight (and deltas)."""
-        return ConstrainedSystem(self.robot, weight, self.delta if delta is None else delta,
-                                 self.delta_state if delta_state is None else delta_state)
+    def _args(self, y, tau, lam, mc):
+        return y, tau, lam, column(mc), self.theta, self.lim
 
-    def _args(self, y, tau, mc):
-        return y, tau, column(mc), self.theta, self.lim
+    def _law(self, y, mc):
+        """
+        Torques, multipliers and derivative data of the control law at states y.
+
+        Returns
+        -------
+        tau : ndarray, shape (m, n)
+        lam : ndarray, shape (m, 4 n + 1)
+            Multipliers of the margins (the barrier's -w phi'(g), or the exact law's).
+        A : ndarray, shape (m, 4 n + 1, n)
+            Margins' dependence on tau (g = A tau + b).
+        D : ndarray, shape (m, 4 n + 1)
+            -dlam/dg of the barrier terms (w phi''(g)); zero on the exact law's rows.
+        active : ndarray of bool, shape (m, len(rows)) or None
+            The exact law's active set.
+
+        """
+        m = y.shape[1]
+        q, A, b = self._affine(y, mc)
+        warm = self._warm.get(m)
+        W = np.tile(self._w, (m, 1))            # barrier weight of each margin and node
+        tau, active = -0.5 * q, None
+        if self.exact:
+            W[:, self._rows] = 0.0
+            if self._rows.size:
+                rows = self._rows
+                start = warm[1] if warm is not None else np.zeros((m, rows.size), bool)
+                tau, lam_rows, active, converged = _pdas(q, A[:, rows], b[:, rows], start)
+                bad = ~converged
+                if np.any(bad):
+                    # no KKT point at these states (limits that contradict each other):
+                    # the barrier law there
+                    W[bad] = self._w
+                    tau[bad] = _newton(-0.5 * q[bad], q[bad], A[bad], b[bad], self._w,
+                                       self._delta)
+                    active[bad] = False
+        elif np.any(self._w[:-1]):
+            tau = _newton(warm[0] if warm is not None else tau, q, A, b, self._w,
+                          self._delta)
+        g = np.einsum('mkn,mn->mk', A, tau) + b
+        _, d1, d2 = _relaxed_log(g, self._delta)
+        lam, D = -W * d1, W * d2
+        if active is not None:
+            lam[:, self._rows] += lam_rows * ~bad[:, None]
+        self._warm[m] = (tau, active)
+        return tau, lam, A, D, active
 
     def control_law(self, y, mc):
         """
@@ -319,57 +471,69 @@ class ConstrainedSystem:
 
         The margins are affine in tau at a given state, g = A tau + b, and so is
         psi_2^T X_ddot, with gradient q: one compiled call gives q, A, b at every node, and
-        a damped Newton method on tau^T tau + q^T tau + sum w_k phi(g_k), vectorised over
-        the nodes in NumPy, finds the minimiser, from the torques of the last call with
-        as many nodes (solve_bvp evaluates the same nodes again and again at nearby
-        states) or else from the unconstrained law tau = -q / 2 (eq. 27). The function is
-        strictly convex in tau, so the minimiser is unique, a smooth function of y, and the
-        start changes the result only below the tolerance.
+        a vectorised NumPy method finds the minimiser: damped Newton on
+        tau^T tau + q^T tau + sum w_k phi(g_k) for the barrier law, the primal-dual active
+        set method for the exact law; both start from the result of the last call with as
+        many nodes (solve_bvp evaluates the same nodes again and again at nearby states).
+        Both problems are strictly convex in tau, so the minimiser is unique and the start
+        changes the result only below the tolerance.
         """
-        m = y.shape[1]
-        q, A, b = self._affine(y, mc)
-        tau = self._warm[m].copy() if m in self._warm else -0.5 * q
-        tau = _newton(tau, q, A, b, self._w, self._delta)
-        self._warm[m] = tau
-        return tau.T
+        return self._law(y, mc)[0].T
 
     def _affine(self, y, mc):
         """Return q (m, n), A (m, k, n), b (m, k): the margins g = A tau + b at states y."""
-        n, m = self.n_cables, y.shape[1]
         q, A, b = self._fns['affine'](y, column(mc), self.theta, self.lim)
-        k = self._w.size
-        return np.asarray(q).T, _batched(A, k, m, n), np.asarray(b).T
-
-    def _hessian(self, y, tau, mc):
-        """H_tautau at the torques tau (n_c, m), shape (m, n_c, n_c)."""
-        _, A, b = self._affine(y, mc)
-        g = np.einsum('mkn,nm->mk', A, tau) + b
-        _, _, d2 = _relaxed_log(g, self._delta)
-        return 2.0 * np.eye(self.n_cables) + np.einsum('mkn,mk,mkl->mnl', A, self._w * d2, A)
+        return q[:, :, 0], A, b[:, :, 0]
 
     def fun(self, y, mc):
-        """f(y, mc) with the constrained control law, shape (n_y, m)."""
-        tau = self.control_law(y, mc)
-        return np.array(self._fns['f'](*self._args(y, tau, mc)))
+        """f(y, mc) with the control law, shape (n_y, m)."""
+        tau, lam, _, _, _ = self._law(y, mc)
+        return self._fns['f'](*self._args(y, tau.T, lam.T, mc))[0][:, :, 0].T
 
     def fun_jac(self, y, mc):
-        """df_dy, shape (n_y, n_y, m), and df_dmc, shape (n_y, n_c, m), exact."""
-        n, n_y, m = self.n_cables, self.n_y, y.shape[1]
-        tau = self.control_law(y, mc)
-        args = self._args(y, tau, mc)
-        H_tt = self._hessian(y, tau, mc)
-        H_ty, H_tm = self._fns['inner_jac'](*args)
-        f_y, f_tau, f_mc = self._fns['f_jac'](*args)
-        # d(tau)/d(y, mc) = -H_tautau^{-1} [H_tau,y, H_tau,mc] (implicit function theorem)
-        dtau = -np.linalg.solve(H_tt, np.concatenate([_batched(H_ty, n, m, n_y),
-                                                      _batched(H_tm, n, m, n)], axis=2))
-        f_tau = _batched(f_tau, n_y, m, n)
-        df_dy = _batched(f_y, n_y, m, n_y) + f_tau @ dtau[:, :, :n_y]
-        df_dmc = _batched(f_mc, n_y, m, n) + f_tau @ dtau[:, :, n_y:]
-        return df_dy.transpose(1, 2, 0), df_dmc.transpose(1, 2, 0)
+        """
+        df_dy, shape (n_y, n_y, m), and df_dmc, shape (n_y, n_c, m), exact.
+
+        With K = dH_tau/d(y, mc) and G = dg/d(y, mc) at fixed (tau, lam): the barrier law
+        gives d(tau) = -H_tautau^{-1} (K + A^T D G) (implicit function theorem, H_tautau =
+        2 I + A^T D A) and d(lam) = -D (G + A d(tau)); the exact law differentiates the KKT
+        system of its active set, 2 d(tau) - A_W^T d(lam_W) = -K, A_W d(tau) = -G_W.
+        """
+        n, n_y = self.n_cables, self.n_y
+        tau, lam, A, D, active = self._law(y, mc)
+        args = self._args(y, tau.T, lam.T, mc)
+        K_y, K_mc, G_y, G_mc = self._fns['kkt_jac'](*args)
+        K = np.concatenate([K_y, K_mc], axis=2)
+        G = np.concatenate([G_y, G_mc], axis=2)
+        DG = D[:, :, None] * G
+        if active is None:
+            H_tt = 2.0 * np.eye(n) + np.einsum('mkn,mk,mkl->mnl', A, D, A)
+            dtau = -np.linalg.solve(H_tt, K + A.transpose(0, 2, 1) @ DG)
+            dlam = -DG - D[:, :, None] * (A @ dtau)
+        else:
+            rows = self._rows
+            A_r = A[:, rows]
+            rhs = np.concatenate([-K - A.transpose(0, 2, 1) @ DG,
+                                  -(active[:, :, None] * G[:, rows])], axis=1)
+            x = _solve_batched(_kkt_matrix(A_r, active), rhs)
+            dtau = x[:, :n]
+            dlam = -DG - D[:, :, None] * (A @ dtau)
+            dlam[:, rows] = x[:, n:]
+        f_y, f_tau, f_lam, f_mc = self._fns['f_jac'](*args)
+        df = np.concatenate([f_y, f_mc], axis=2) + f_tau @ dtau + f_lam @ dlam
+        return df[:, :, :n_y].transpose(1, 2, 0), df[:, :, n_y:].transpose(1, 2, 0)
+
+    def active_limits(self, y, mc):
+        """
+        Active set of the exact law at states y, shape (m, number of mixed limits on).
+
+        All False for the barrier law (which keeps every margin positive).
+        """
+        active = self._law(y, mc)[4]
+        return active if active is not None else np.zeros((y.shape[1], self._rows.size), bool)
 
     def torques(self, y, mc):
-        """Torques of the constrained control law, shape (n_c, m)."""
+        """Torques of the control law, shape (n_c, m)."""
         return self.control_law(y, mc)
 
     def costates_from_torques(self, X, tau, mc):
@@ -378,10 +542,11 @@ class ConstrainedSystem:
 
     def trajectory(self, y, mc):
         """X_ddot, tau, L, L_dot, L_ddot, beta, T at states y, as `CanonicalSystem`."""
-        tau = self.control_law(y, mc)
-        return tuple(np.array(v) for v in self._fns['trajectory'](*self._args(y, tau, mc)))
+        tau, lam, _, _, _ = self._law(y, mc)
+        return tuple(v[:, :, 0].T for v in self._fns['trajectory'](*self._args(
+            y, tau.T, lam.T, mc)))
 
     def margins(self, y, mc):
         """Normalised margins g_k at states y, shape (4 n + 1, m) (see `margins`)."""
-        tau = self.control_law(y, mc)
-        return np.array(self._fns['margins'](*self._args(y, tau, mc)))
+        tau, lam, _, _, _ = self._law(y, mc)
+        return self._fns['margins'](*self._args(y, tau.T, lam.T, mc))[0][:, :, 0].T

@@ -394,7 +394,8 @@ def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadli
     robot = model.robot
     bvp, system = solve_with_limits(robot, model, start, goal, final_time, options, deadline,
                                     J_ref, mc_fixed=mc, mc_max=robot.counterweight_max,
-                                    guess=guess, ladder=ladder)
+                                    guess=guess, ladder=ladder,
+                                    exact_first=ladder == BARRIER_LADDER)
     result = _result(bvp, system, model, start, goal, final_time, mode)
     result.constrained = True
     if not result.success:

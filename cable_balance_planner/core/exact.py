@@ -1,0 +1,120 @@
+"""
+The exact constrained solve: the active-set control law, the mesh refined at its switches.
+
+With the exact control law of `limits.ConstrainedSystem` (``exact=True``) the right-hand
+side of the BVP is continuous but has kinks where a limit becomes active or inactive.
+solve_bvp's collocation is of fourth order only on smooth intervals: an interval with a
+kink inside halves its residual per mesh refinement, one node at a time. `solve_exact`
+therefore solves twice: at a loose tolerance, which finds the arcs in one or two Newton
+iterations, then, from that solution, on a mesh with graded nodes around each switching
+time found on dense samples (`refine_at_switches`), at the requested tolerance.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+
+from .bvp import active_set
+from .limits import ConstrainedSystem
+
+# Tolerance of the first, arc-finding solve (solve_bvp's relative residual).
+LOOSE_TOL = 3e-2
+# Samples per mesh interval on which switching times and the floor are looked for.
+SAMPLES = 16
+# Nodes added on either side of a switching time, at these fractions of the smallest mesh
+# interval (a kink then lies in an interval that is small whichever way it moves).
+GRADING = (0.3, 0.1, 0.03, 0.01)
+
+
+def dense_times(mesh, points=SAMPLES):
+    """`points` samples per mesh interval and the last node, shape (points (m - 1) + 1,)."""
+    s = np.arange(points) / points
+    return np.append((mesh[:-1, None] + np.diff(mesh)[:, None] * s).ravel(), mesh[-1])
+
+
+def switching_times(system, bvp):
+    """
+    Return the times where the exact law's active set changes along a solution, shape (k,).
+
+    Midpoints of consecutive dense samples with different active sets.
+    """
+    t = dense_times(bvp.sol.x)
+    active = system.active_limits(bvp.sol.sol(t), bvp.mc)
+    changed = np.flatnonzero(np.any(active[1:] != active[:-1], axis=1))
+    return 0.5 * (t[changed] + t[changed + 1])
+
+
+def refine_at_switches(system, bvp):
+    """Return the mesh of `bvp` with `GRADING` nodes around each of its switching times."""
+    mesh = bvp.sol.x
+    switches = switching_times(system, bvp)
+    if switches.size == 0:
+        return mesh
+    h = np.min(np.diff(mesh))
+    offsets = np.concatenate([[0.0], GRADING, -np.asarray(GRADING)]) * h
+    extra = (switches[:, None] + offsets).ravel()
+    extra = extra[(extra > mesh[0]) & (extra < mesh[-1])]
+    return np.unique(np.concatenate([mesh, extra]))
+
+
+def floor_holds(robot, bvp):
+    """Whether z >= min_height on `SAMPLES` samples per mesh interval of the solution."""
+    if not np.isfinite(robot.min_height):
+        return True
+    return bool(np.min(bvp.sol.sol(dense_times(bvp.sol.x))[2]) >= robot.min_height)
+
+
+def solve_exact(robot, start, goal, t, y, mc, free, options, deadline, *, balanced,
+                mc_max, max_nodes, weight, delta, floor_weight=0.0):
+    """
+    Solve the BVP with the exact law of the mixed limits from a guess.
+
+    Parameters
+    ----------
+    robot : RobotParameters
+        With at least one finite limit.
+    start, goal : ndarray, shape (3,)
+        Rest positions at the ends of the motion.
+    t : ndarray, shape (m,)
+        Mesh of the guess.
+    y : ndarray, shape (12 + n, m)
+        Guess.
+    mc : ndarray, shape (n,)
+        Counterweights of the guess.
+    free : ndarray of bool, shape (n,)
+        Free masses (balanced mode).
+    options : SolverOptions
+        Tolerances and mesh limits.
+    deadline : float
+        time.perf_counter() value at which to give up.
+    balanced : bool
+        Balanced mode (masses unknown, with their bounds).
+    mc_max : float
+        Upper counterweight bound, kg.
+    max_nodes : int
+        Mesh limit.
+    weight, delta : float
+        Barrier weight and delta of the law where the mixed limits have no KKT point.
+    floor_weight : float
+        Barrier weight of the floor (0: no barrier).
+
+    Returns
+    -------
+    BVPSolution, ConstrainedSystem
+
+    """
+    system = ConstrainedSystem(robot, weight, delta, exact=True, floor_weight=floor_weight)
+
+    def solve(t, y, mc, free, opts):
+        return active_set(system, start, goal, t, y, mc, free, opts, deadline,
+                          balanced=balanced, mc_max=mc_max, max_nodes=max_nodes)
+
+    if options.tol >= LOOSE_TOL:
+        return solve(t, y, mc, free, options), system
+    loose = solve(t, y, mc, free, replace(options, tol=LOOSE_TOL))
+    if loose.status != 'success':
+        return loose, system
+    mesh = refine_at_switches(system, loose)
+    result = solve(mesh, loose.sol.sol(mesh), loose.mc, loose.free, options)
+    result.iterations += loose.iterations
+    return result, system
