@@ -16,6 +16,7 @@ from cable_balance_planner.core.model import RobotModel
 from cable_balance_planner.core.report import to_json_dict
 import numpy as np
 from numpy.testing import assert_allclose
+import numpy_model
 import pytest
 from scipy.optimize import minimize
 
@@ -126,20 +127,28 @@ def test_control_law_minimises_the_augmented_hamiltonian(path1_min_tension_5):
         assert_allclose(tau[:, k], best.x, atol=1e-6)
 
 
-@pytest.mark.parametrize('n_cables', [3, 4])
-def test_constrained_jacobians_match_finite_differences(n_cables):
-    if n_cables == 3:
-        robot = RobotParameters(min_tension=5.0, max_tension=60.0, max_torque=0.9,
-                                min_height=0.2)
-    else:
-        robot = RobotParameters(anchors=((-1, -1, 1.6), (1, -1, 1.6), (1, 1, 1.6), (-1, 1, 1.6)),
-                                min_tension=2.0, max_torque=1.5, min_height=0.2)
+FOUR = ((-1, -1, 1.6), (1, -1, 1.6), (1, 1, 1.6), (-1, 1, 1.6))
+# Limits that bind at some of the states of `binding_states` (and leave a feasible set).
+BINDING = {3: {'min_tension': 15.0, 'max_tension': 60.0, 'max_torque': 0.58, 'min_height': 0.2},
+           4: {'anchors': FOUR, 'min_tension': 10.0, 'max_torque': 0.5, 'min_height': 0.2}}
+
+
+def binding_states(n_cables, points=21):
+    """Robot with `BINDING` limits, and states of an unconstrained motion that breaks them."""
+    robot = RobotParameters(**BINDING[n_cables])
     base = plan((0.3, -0.2, 1.0), (-0.2, 0.3, 0.6), 1.0, mode='fixed',
                 counterweights=[0.5] * n_cables, robot=robot.without_limits(), compare=False,
                 time_budget=BUDGET)
-    system = ConstrainedSystem(robot, 1e-2, 1e-3)
-    y = base.state(np.linspace(0.0, 1.0, 5))
-    mc = np.full(n_cables, 0.5)
+    return robot, base.state(np.linspace(0.0, 1.0, points)), np.full(n_cables, 0.5)
+
+
+@pytest.mark.parametrize('n_cables', [3, 4])
+@pytest.mark.parametrize('exact', [False, True], ids=['barrier', 'exact'])
+def test_constrained_jacobians_match_finite_differences(n_cables, exact):
+    robot, y, mc = binding_states(n_cables, points=9)
+    system = ConstrainedSystem(robot, 1e-2, 1e-3, exact=exact)
+    if exact:
+        assert system.active_limits(y, mc).any()       # the arcs' Jacobians are tested
     df_dy, df_dmc = system.fun_jac(y, mc)
     h = 1e-6
     for i in range(system.n_y):
@@ -152,6 +161,41 @@ def test_constrained_jacobians_match_finite_differences(n_cables):
         e[j] = h
         fd = (system.fun(y, mc + e) - system.fun(y, mc - e)) / (2 * h)
         assert_allclose(df_dmc[:, j], fd, rtol=1e-5, atol=1e-6 * (1 + np.abs(fd).max()))
+
+
+@pytest.mark.parametrize('n_cables', [3, 4])
+def test_exact_law_is_the_constrained_minimiser_of_the_hamiltonian(n_cables):
+    """
+    The exact law against SLSQP on the Hamiltonian and limits of the NumPy model.
+
+    min tau^T tau + psi_2^T X_ddot(tau) subject to T_min <= T_i <= T_max and
+    |tau_i| <= tau_max, with X_ddot and T from test/numpy_model.py (eqs. 15, 20).
+    """
+    robot, y, mc = binding_states(n_cables)
+    system = ConstrainedSystem(robot, 1e-3, 1e-4, exact=True)
+    tau = system.control_law(y, mc)
+    assert system.active_limits(y, mc).any(axis=0).sum() >= 2     # two kinds of arcs
+
+    for k in range(y.shape[1]):
+        X, V, psi_2 = y[0:3, k], y[3:6, k], y[9:12, k]
+
+        def H(u):
+            return u @ u + psi_2 @ numpy_model.forward_dynamics(X, V, u, mc, robot)
+
+        def margins(u):
+            A = numpy_model.forward_dynamics(X, V, u, mc, robot)
+            T = numpy_model.tensions(X, V, A, u, mc, robot)
+            g = np.concatenate([T - robot.min_tension, robot.max_tension - T,
+                                robot.tau_max - u, robot.tau_max + u])
+            return g[np.isfinite(g)]                        # the limits that are on
+
+        best = minimize(H, np.zeros(n_cables), method='SLSQP',
+                        constraints={'type': 'ineq', 'fun': margins},
+                        options={'ftol': 1e-14, 'maxiter': 500})
+        assert best.success, best.message
+        assert np.min(margins(tau[:, k])) >= -1e-9
+        assert H(tau[:, k]) <= best.fun + 1e-9
+        assert_allclose(tau[:, k], best.x, atol=1e-5)
 
 
 def test_sensitivity_with_active_limits_is_the_derivative_of_resolved_objectives():

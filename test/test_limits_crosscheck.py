@@ -247,10 +247,6 @@ FASTEST = {
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(run=False, strict=True, reason=(
-    'known limitation (issue 8 open): near the fastest feasible time the barrier '
-    'continuation does not converge, so fastest_time() answers 25-120 ms above the direct '
-    'bisection (0.606 s against 0.4825 s, 0.620 s against 0.5948 s)'))
 @pytest.mark.parametrize('name', FASTEST)
 def test_fastest_time_equals_the_direct_bisection(name):
     anchors, start, goal, mode, limits, tf_guess = FASTEST[name]
@@ -270,4 +266,5 @@ def test_fastest_time_equals_the_direct_bisection(name):
     below = planner_module.plan(start, goal, tf - 5e-3, mode=mode, counterweights=mc,
                                 robot=robot)
     assert not below.success
-    assert below.fastest_feasible_time == pytest.approx(tf, abs=1e-3)
+    # an infeasible plan carries the coarse minimum-time estimate (30 intervals)
+    assert abs(below.fastest_feasible_time - direct.time) < FASTEST_TOL

@@ -288,8 +288,8 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
     attempt_nodes = min(BARRIER_NODES, options.max_nodes)
     tf = final_time
 
-    def system_at(eps, exact=False):
-        return ConstrainedSystem(robot, eps * J_ref / tf, delta_fraction * eps, exact=exact)
+    def system_at(eps):
+        return ConstrainedSystem(robot, eps * J_ref / tf, delta_fraction * eps)
 
     if guess is not None and guess.sol is not None:
         t, y, mc, free = guess.sol.x, guess.sol.y, guess.mc, guess.free
@@ -304,10 +304,10 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
                                                                    bool)
         y = initial_guess(system_at(ladder[0]), model, start, goal, tf, mc, t)
     state = {'t': t, 'y': y, 'mc': mc, 'free': free, 'eps': None, 'iterations': 0,
-             'history': [], 'best': None, 'exact': False}
+             'history': [], 'best': None}
 
     def step(eps):
-        system = system_at(eps, state['exact'])
+        system = system_at(eps)
         result = active_set(system, start, goal, state['t'], state['y'], state['mc'],
                             state['free'], options, deadline, balanced=balanced,
                             mc_max=mc_max, max_nodes=attempt_nodes)
@@ -327,30 +327,22 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         excess = abs(J0 - J1) * e1 / (e0 - e1)      # J_eps - J_0 ~ c eps
         return excess <= BARRIER_ACCURACY * abs(J1) or state['eps'] == ladder[-1]
 
-    # the exact law of the mixed limits: first from the guess (when asked), else from
-    # the first barrier step
-    polished = None
+    # the exact law: first from the guess (when asked), else from the first barrier step
     if exact_first:
         polished = _exact_polish(robot, start, goal, state, options, deadline, balanced,
                                  mc_max, attempt_nodes, system_at(ladder[0]))
-        state['eps'] = ladder[0]
-    if polished is None:
-        # a first step that fails is tried again with a heavier, smoother barrier
-        for eps in (ladder[0], FIRST_FALLBACK_EPS):
-            result, system = step(eps)
-            if result.status in ('success', 'time_budget'):
-                break
-        if result.status == 'success':
-            polished = _exact_polish(robot, start, goal, state, options, deadline, balanced,
-                                     mc_max, attempt_nodes, system)
-    if polished is not None:
-        result, system = polished
-        if system.floor_weight == 0.0:
+        if polished is not None:
             return polished
-        # the floor is active: its barrier goes on to smaller weights, the mixed limits
-        # exact
-        state.update(exact=True, best=polished, history=[
-            (state['eps'], objective(system, result.sol.sol, result.mc, result.sol.x))])
+    # a first step that fails is tried again with a heavier, smoother barrier
+    for eps in (ladder[0], FIRST_FALLBACK_EPS):
+        result, system = step(eps)
+        if result.status in ('success', 'time_budget'):
+            break
+    if result.status == 'success':
+        polished = _exact_polish(robot, start, goal, state, options, deadline, balanced,
+                                 mc_max, attempt_nodes, system)
+        if polished is not None:
+            return polished
     for eps in ladder[1:]:
         if result.status != 'success' or accurate():
             break
@@ -378,12 +370,7 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
 def _exact_polish(robot, start, goal, state, options, deadline, balanced, mc_max, max_nodes,
                   barrier):
     """
-    Solve with the exact control law of the mixed limits from the last solution (`state`).
-
-    First without the floor's barrier: if the floor holds on dense samples of that
-    solution, it is the constrained optimum (no barrier excess at all). Otherwise the
-    floor is active and the exact law is solved again with the floor's barrier of the
-    system `barrier`, for the continuation to go on from.
+    Solve with the exact control law from the last solution (`state`).
 
     Returns
     -------
@@ -391,19 +378,12 @@ def _exact_polish(robot, start, goal, state, options, deadline, balanced, mc_max
         None when the exact law did not converge (the barrier continuation goes on).
 
     """
-    for floor_weight in (0.0, barrier.floor_weight):
-        result, system = solve_exact(robot, start, goal, state['t'], state['y'], state['mc'],
-                                     state['free'], options, deadline, balanced=balanced,
-                                     mc_max=mc_max, max_nodes=max_nodes,
-                                     weight=barrier.weight, delta=barrier.delta,
-                                     floor_weight=floor_weight)
-        state['iterations'] += result.iterations
-        result.iterations = state['iterations']
-        if result.status != 'success':
-            return None
-        if floor_weight > 0.0 or floor_holds(robot, result):
-            state.update(t=result.sol.x, y=result.sol.y, mc=result.mc, free=result.free)
-            return result, system
-        if barrier.floor_weight == 0.0:
-            return None
-    return None
+    result, system = solve_exact(robot, start, goal, state['t'], state['y'], state['mc'],
+                                 state['free'], options, deadline, balanced=balanced,
+                                 mc_max=mc_max, max_nodes=max_nodes, weight=barrier.weight,
+                                 delta=barrier.delta)
+    state['iterations'] += result.iterations
+    result.iterations = state['iterations']
+    if result.status != 'success' or not floor_holds(robot, result):
+        return None
+    return result, system

@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from .bvp import active_set
+from .limit_check import VIOLATION_TOL
 from .limits import ConstrainedSystem
 
 # Tolerance of the first, arc-finding solve (solve_bvp's relative residual).
@@ -58,16 +59,17 @@ def refine_at_switches(system, bvp):
 
 
 def floor_holds(robot, bvp):
-    """Whether z >= min_height on `SAMPLES` samples per mesh interval of the solution."""
+    """Whether z >= min_height (to `VIOLATION_TOL`) on the dense samples of a solution."""
     if not np.isfinite(robot.min_height):
         return True
-    return bool(np.min(bvp.sol.sol(dense_times(bvp.sol.x))[2]) >= robot.min_height)
+    z = bvp.sol.sol(dense_times(bvp.sol.x))[2]
+    return bool(np.min(z) >= robot.min_height - VIOLATION_TOL)
 
 
 def solve_exact(robot, start, goal, t, y, mc, free, options, deadline, *, balanced,
-                mc_max, max_nodes, weight, delta, floor_weight=0.0):
+                mc_max, max_nodes, weight, delta):
     """
-    Solve the BVP with the exact law of the mixed limits from a guess.
+    Solve the BVP with the exact law of the limits from a guess.
 
     Parameters
     ----------
@@ -94,16 +96,14 @@ def solve_exact(robot, start, goal, t, y, mc, free, options, deadline, *, balanc
     max_nodes : int
         Mesh limit.
     weight, delta : float
-        Barrier weight and delta of the law where the mixed limits have no KKT point.
-    floor_weight : float
-        Barrier weight of the floor (0: no barrier).
+        Barrier weight and delta of the law where the limits have no KKT point.
 
     Returns
     -------
     BVPSolution, ConstrainedSystem
 
     """
-    system = ConstrainedSystem(robot, weight, delta, exact=True, floor_weight=floor_weight)
+    system = ConstrainedSystem(robot, weight, delta, exact=True)
 
     def solve(t, y, mc, free, opts):
         return active_set(system, start, goal, t, y, mc, free, opts, deadline,

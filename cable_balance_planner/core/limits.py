@@ -67,8 +67,13 @@ PDAS_TOL = 1e-12
 # the barrier weight of each kind (0 for a limit that is off), the deltas, the bounds and the
 # scales of the margins.
 (LIM_W_T_MIN, LIM_W_T_MAX, LIM_W_TAU, LIM_W_Z, LIM_DELTA_U, LIM_DELTA_X, LIM_T_MIN, LIM_T_MAX,
- LIM_Z_MIN, LIM_T_REF, LIM_Z_REF) = range(11)
-N_LIM = 11
+ LIM_Z_MIN, LIM_T_REF, LIM_Z_REF, LIM_OMEGA) = range(12)
+N_LIM = 12
+# omega of the exact law's floor, 1/s: z_ddot + 2 omega z_dot + omega^2 (z - z_min) >= 0
+# (`margins`) keeps z >= z_min and differs from it only while the end effector approaches
+# the floor faster than omega times its height (the tests: J within 1e-5 of the direct
+# method with the plain bound z >= z_min).
+FLOOR_OMEGA = 40.0
 # Compiler flags of the limits library: its Jacobian is ~40000 instructions, which gcc -O2
 # takes 85 s to compile; these take ~18 s and run 1.4x slower than -O2 (3x faster than -O0).
 LIMITS_CFLAGS = ('-O1', '-fno-tree-dominator-opts', '-fno-tree-fre', '-fno-tree-pre',
@@ -97,22 +102,32 @@ def margins(y, tau, mc, robot, lim):
     Tensions are measured in units of the end effector's weight m g, torques in units of
     their limit, heights in metres: (T - T_min) / (m g), (T_max - T) / (m g),
     1 - tau / tau_max, 1 + tau / tau_max, (z - z_min) / z_ref. A limit that is off has a
-    far bound (and weight zero). The first 4 n are mixed (control-state) limits, the last
-    is the floor.
+    far bound (and weight zero). The first 4 n are mixed (control-state) limits; then the
+    floor, a pure state constraint (for the barrier law), and the floor as the mixed
+    constraint of second order that the exact law keeps instead::
+
+        h = (z - z_min) / z_ref,   h_ddot + 2 omega h_dot + omega^2 h >= 0   (/ omega^2)
+
+    With e = h_dot + omega h it reads e_dot + omega e >= 0: from a start at rest above the
+    floor (e(0) >= 0, h(0) >= 0), e and then h stay >= 0 at every instant. z_ddot is
+    affine in tau, so the exact law treats it like the tension limits: no junction
+    conditions of a pure state constraint, no barrier.
 
     Returns
     -------
-    casadi.SX, shape (4 n + 1,)
+    casadi.SX, shape (4 n + 2,)
 
     """
     X, X_dot, _, _, _ = split_state(y)
     X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
     T = cable_tensions(X, X_dot, X_ddot, tau, mc, robot)
     tau_max = lim[N_LIM:N_LIM + robot.n_cables]
+    omega = lim[LIM_OMEGA]
+    h = (X[2] - lim[LIM_Z_MIN]) / lim[LIM_Z_REF]
     return ca.vertcat((T - lim[LIM_T_MIN]) / lim[LIM_T_REF],
                       (lim[LIM_T_MAX] - T) / lim[LIM_T_REF],
-                      1.0 - tau / tau_max, 1.0 + tau / tau_max,
-                      (X[2] - lim[LIM_Z_MIN]) / lim[LIM_Z_REF])
+                      1.0 - tau / tau_max, 1.0 + tau / tau_max, h,
+                      h + (2.0 * X_dot[2] / omega + X_ddot[2] / omega ** 2) / lim[LIM_Z_REF])
 
 
 def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
@@ -146,7 +161,7 @@ def _build_limit_functions(n):
     robot, theta = symbolic_robot(n)
     n_y = N_CORE + n
     y, mc, tau = ca.SX.sym('y', n_y), ca.SX.sym('mc', n), ca.SX.sym('tau', n)
-    lam, lim = ca.SX.sym('lam', 4 * n + 1), ca.SX.sym('lim', N_LIM + n)
+    lam, lim = ca.SX.sym('lam', 4 * n + 2), ca.SX.sym('lim', N_LIM + n)
     X, X_dot, _, psi_2, _ = split_state(y)
     H = augmented_hamiltonian(y, tau, lam, mc, robot, lim)
     H_tau = ca.gradient(H, tau)
@@ -359,29 +374,26 @@ class ConstrainedSystem:
     - exact (``exact=True``): the torques solve the constrained minimisation of H over tau
       subject to the mixed limits (`_pdas`), a continuous, piecewise smooth law that
       switches between arcs. Its Jacobian is that of the active arc (a semismooth Newton
-      method in solve_bvp). The floor, a pure state constraint, keeps its barrier with
-      weight `floor_weight`.
+      method in solve_bvp). The floor enters as its mixed form of second order (see
+      `margins`), like the tension limits.
 
     Parameters
     ----------
     robot : RobotParameters
         With at least one finite limit.
     weight : float
-        Barrier weight w of the mixed limits, (N m)^2 (the running cost's unit); not used
-        by the exact law.
+        Barrier weight w, (N m)^2 (the running cost's unit); the exact law uses it only at
+        states where its limits contradict each other (no KKT point).
     delta : float
         Margin below which the barrier of a mixed limit is quadratic.
     delta_state : float, optional
         The same for the floor (default `delta`).
     exact : bool
-        The exact control law of the mixed limits.
-    floor_weight : float, optional
-        Barrier weight of the floor (default `weight`; 0 drops the floor's barrier).
+        The exact control law.
 
     """
 
-    def __init__(self, robot, weight, delta, delta_state=None, *, exact=False,
-                 floor_weight=None):
+    def __init__(self, robot, weight, delta, delta_state=None, *, exact=False):
         self.robot = robot
         self.n_cables = n = robot.n_cables
         self.n_y = N_CORE + n
@@ -390,12 +402,10 @@ class ConstrainedSystem:
         self.weight, self.delta = float(weight), float(delta)
         self.delta_state = float(delta if delta_state is None else delta_state)
         self.exact = bool(exact)
-        self.floor_weight = float(weight if floor_weight is None else floor_weight)
         finite_tau = np.isfinite(robot.tau_max)
         tau_max = np.where(finite_tau, robot.tau_max, NO_TORQUE_LIMIT)
         lim = np.zeros(N_LIM + n)
-        lim[[LIM_W_T_MIN, LIM_W_T_MAX, LIM_W_TAU, LIM_W_Z]] = (
-            [self.weight * k for k in kinds[:3]] + [self.floor_weight * kinds[3]])
+        lim[[LIM_W_T_MIN, LIM_W_T_MAX, LIM_W_TAU, LIM_W_Z]] = [self.weight * k for k in kinds]
         lim[[LIM_DELTA_U, LIM_DELTA_X]] = self.delta, self.delta_state
         lim[[LIM_T_MIN, LIM_T_MAX, LIM_Z_MIN]] = [
             robot.min_tension if kinds[0] else -NO_TENSION_LIMIT,
@@ -403,13 +413,16 @@ class ConstrainedSystem:
             robot.min_height if kinds[3] else NO_FLOOR]
         lim[LIM_T_REF] = robot.mass * robot.gravity
         lim[LIM_Z_REF] = 1.0
+        lim[LIM_OMEGA] = FLOOR_OMEGA
         lim[N_LIM:] = tau_max
         self.lim = lim.reshape(-1, 1)
+        # the barrier law's weight of each margin (none on the floor's mixed form)
         self._w = np.array([lim[LIM_W_T_MIN]] * n + [lim[LIM_W_T_MAX]] * n
-                           + [lim[LIM_W_TAU]] * (2 * n) + [lim[LIM_W_Z]])
-        self._delta = np.array([self.delta] * (4 * n) + [self.delta_state])
+                           + [lim[LIM_W_TAU]] * (2 * n) + [lim[LIM_W_Z], 0.0])
+        self._delta = np.array([self.delta] * (4 * n) + [self.delta_state, self.delta])
         # the mixed limits that are on: the rows of the exact law's problem
-        on = np.concatenate([[kinds[0]] * n, [kinds[1]] * n, finite_tau, finite_tau])
+        on = np.concatenate([[kinds[0]] * n, [kinds[1]] * n, finite_tau, finite_tau,
+                             [False, kinds[3]]])
         self._rows = np.flatnonzero(on)
         self._fns = _batched_functions(n)
         self._free = CanonicalSystem(robot)
@@ -425,11 +438,11 @@ class ConstrainedSystem:
         Returns
         -------
         tau : ndarray, shape (m, n)
-        lam : ndarray, shape (m, 4 n + 1)
+        lam : ndarray, shape (m, 4 n + 2)
             Multipliers of the margins (the barrier's -w phi'(g), or the exact law's).
-        A : ndarray, shape (m, 4 n + 1, n)
+        A : ndarray, shape (m, 4 n + 2, n)
             Margins' dependence on tau (g = A tau + b).
-        D : ndarray, shape (m, 4 n + 1)
+        D : ndarray, shape (m, 4 n + 2)
             -dlam/dg of the barrier terms (w phi''(g)); zero on the exact law's rows.
         active : ndarray of bool, shape (m, len(rows)) or None
             The exact law's active set.
@@ -441,7 +454,7 @@ class ConstrainedSystem:
         W = np.tile(self._w, (m, 1))            # barrier weight of each margin and node
         tau, active = -0.5 * q, None
         if self.exact:
-            W[:, self._rows] = 0.0
+            W[:] = 0.0
             if self._rows.size:
                 rows = self._rows
                 start = warm[1] if warm is not None else np.zeros((m, rows.size), bool)
@@ -454,7 +467,7 @@ class ConstrainedSystem:
                     tau[bad] = _newton(-0.5 * q[bad], q[bad], A[bad], b[bad], self._w,
                                        self._delta)
                     active[bad] = False
-        elif np.any(self._w[:-1]):
+        elif np.any(self._w[:-2]):
             tau = _newton(warm[0] if warm is not None else tau, q, A, b, self._w,
                           self._delta)
         g = np.einsum('mkn,mn->mk', A, tau) + b
@@ -547,6 +560,6 @@ class ConstrainedSystem:
             y, tau.T, lam.T, mc)))
 
     def margins(self, y, mc):
-        """Normalised margins g_k at states y, shape (4 n + 1, m) (see `margins`)."""
+        """Normalised margins g_k at states y, shape (4 n + 2, m) (see `margins`)."""
         tau, lam, _, _, _ = self._law(y, mc)
         return self._fns['margins'](*self._args(y, tau.T, lam.T, mc))[0][:, :, 0].T

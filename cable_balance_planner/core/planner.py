@@ -389,13 +389,13 @@ def _failure(result, status, message):
 
 
 def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadline, J_ref,
-                       guess, ladder=BARRIER_LADDER):
+                       guess, ladder=BARRIER_LADDER, exact_first=True):
     """Solve with the limits in the control law from `guess`; check them densely."""
     robot = model.robot
     bvp, system = solve_with_limits(robot, model, start, goal, final_time, options, deadline,
                                     J_ref, mc_fixed=mc, mc_max=robot.counterweight_max,
                                     guess=guess, ladder=ladder,
-                                    exact_first=ladder == BARRIER_LADDER)
+                                    exact_first=exact_first)
     result = _result(bvp, system, model, start, goal, final_time, mode)
     result.constrained = True
     if not result.success:
@@ -433,20 +433,19 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     if not coarse.success:
         return None
     guess = coarse_guess(coarse, robot, balanced=mc is None)
+    if robot.has_limits:
+        # the exact law from the coarse solution (where no limit is active it is the
+        # unconstrained law), else the barrier continuation
+        constrained = _solve_constrained(model, start, goal, final_time, mode, mc, options,
+                                         deadline, max(coarse.objective, 1e-12),
+                                         guess=guess, ladder=COARSE_BARRIER_LADDER,
+                                         exact_first=True)
+        return constrained if constrained.success else None
     bvp = active_set(system, start, goal, guess.sol.x, guess.sol.y, guess.mc, guess.free,
                      options, deadline, balanced=mc is None,
                      mc_max=robot.counterweight_max)
     result = _result(bvp, system, model, start, goal, final_time, mode)
-    if result.success:
-        check = _dense_check(result)
-        if check.feasible:
-            return _with_check(result, check)
-        guess = bvp
-    J_ref = max(coarse.objective, 1e-12)
-    constrained = _solve_constrained(model, start, goal, final_time, mode, mc, options,
-                                     deadline, J_ref, guess=guess,
-                                     ladder=COARSE_BARRIER_LADDER)
-    return constrained if constrained.success else None
+    return _with_check(result, _dense_check(result)) if result.success else None
 
 
 def _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline):
