@@ -103,7 +103,7 @@ def solve_exact(robot, start, goal, t, y, mc, free, options, deadline, *, balanc
     BVPSolution, ConstrainedSystem
 
     """
-    system = ConstrainedSystem(robot, weight, delta, exact=True)
+    system = ConstrainedSystem(robot, weight, delta, exact=True, final_time=t[-1])
 
     def solve(t, y, mc, free, opts):
         return active_set(system, start, goal, t, y, mc, free, opts, deadline,

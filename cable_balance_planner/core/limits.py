@@ -71,15 +71,23 @@ PDAS_TOL = 1e-12
 N_LIM = 12
 # omega of the exact law's floor, 1/s: z_ddot + 2 omega z_dot + omega^2 (z - z_min) >= 0
 # (`margins`) keeps z >= z_min and differs from it only while the end effector approaches
-# the floor faster than omega times its height (the tests: J within 1e-5 of the direct
-# method with the plain bound z >= z_min).
-FLOOR_OMEGA = 40.0
+# the floor faster than omega times its height. omega = FLOOR_OMEGA_TF / tf, at most
+# FLOOR_OMEGA_MAX: J within 1e-5 of the direct method with the plain bound z >= z_min on
+# the tests' diving tasks (tf 5 and 19 s); a larger omega needs finer meshes at the
+# contact, and from 800 / tf the first solve of a slow dive no longer converges.
+FLOOR_OMEGA_TF = 400.0
+FLOOR_OMEGA_MAX = 40.0
 # Compiler flags of the limits library: its Jacobian is ~40000 instructions, which gcc -O2
 # takes 85 s to compile; these take ~18 s and run 1.4x slower than -O2 (3x faster than -O0).
 LIMITS_CFLAGS = ('-O1', '-fno-tree-dominator-opts', '-fno-tree-fre', '-fno-tree-pre',
                  '-fno-gcse')
 # Names of the limit kinds, in the order of `LimitKinds` and of `margins`.
 KIND_NAMES = ('min_tension', 'max_tension', 'max_torque', 'min_height')
+
+
+def floor_omega(final_time):
+    """Return omega of the floor's mixed form for a motion of `final_time` s, 1/s."""
+    return float(min(FLOOR_OMEGA_TF / final_time, FLOOR_OMEGA_MAX))
 
 
 def limit_kinds(robot):
@@ -390,10 +398,13 @@ class ConstrainedSystem:
         The same for the floor (default `delta`).
     exact : bool
         The exact control law.
+    final_time : float
+        Motion time tf, s: sets the floor's omega (`floor_omega`).
 
     """
 
-    def __init__(self, robot, weight, delta, delta_state=None, *, exact=False):
+    def __init__(self, robot, weight, delta, delta_state=None, *, exact=False,
+                 final_time=1.0):
         self.robot = robot
         self.n_cables = n = robot.n_cables
         self.n_y = N_CORE + n
@@ -413,7 +424,7 @@ class ConstrainedSystem:
             robot.min_height if kinds[3] else NO_FLOOR]
         lim[LIM_T_REF] = robot.mass * robot.gravity
         lim[LIM_Z_REF] = 1.0
-        lim[LIM_OMEGA] = FLOOR_OMEGA
+        lim[LIM_OMEGA] = floor_omega(final_time)
         lim[N_LIM:] = tau_max
         self.lim = lim.reshape(-1, 1)
         # the barrier law's weight of each margin (none on the floor's mixed form)

@@ -41,9 +41,9 @@ mu          12:12+n       auxiliary states of the counterweights (x_13..x_15 for
 from functools import lru_cache
 
 import casadi as ca
-import numpy as np
 
 from . import codegen, dynamics
+from .batch import BatchedFunction
 from .codegen import compile_functions
 from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
                        inertia_matrix, jacobian_rate, pulley_angles, robot_theta,
@@ -100,6 +100,14 @@ def _canonical_functions(n):
     return compile_functions(lambda: _build_canonical_functions(n), f'cbp_canonical_{n}',
                              names=FUNCTION_NAMES,
                              key_files=[__file__, dynamics.__file__, codegen.__file__])
+
+
+@lru_cache(maxsize=None)
+def _batched_functions(n):
+    """Return the functions of `_canonical_functions`, evaluated at all nodes per call."""
+    shared = {'psi_2': (False, False, True, True), 'H': (False, False, True, True)}
+    return {name: BatchedFunction(f, shared.get(name, (False, True, True)))
+            for name, f in _canonical_functions(n).items()}
 
 
 def _build_canonical_functions(n):
@@ -160,27 +168,24 @@ class CanonicalSystem:
         self.n_cables = robot.n_cables
         self.n_y = N_CORE + robot.n_cables
         self.theta = robot_theta(robot)
-        self._fns = _canonical_functions(robot.n_cables)
+        self._fns = _batched_functions(robot.n_cables)
 
     def fun(self, y, mc):
         """f(y, mc), ndarray shape (n_y, m), eqs. (24)-(26)."""
-        return np.array(self._fns['f'](y, column(mc), self.theta))
+        return self._fns['f'](y, column(mc), self.theta)[0][:, :, 0].T
 
     def fun_jac(self, y, mc):
         """df_dy, shape (n_y, n_y, m), and df_dmc, shape (n_y, n_c, m)."""
-        m = y.shape[1]
         df_dy, df_dmc = self._fns['f_jac'](y, column(mc), self.theta)
-        df_dy = np.array(df_dy).reshape(self.n_y, m, self.n_y).transpose(0, 2, 1)
-        df_dmc = np.array(df_dmc).reshape(self.n_y, m, self.n_cables).transpose(0, 2, 1)
-        return df_dy, df_dmc
+        return df_dy.transpose(1, 2, 0), df_dmc.transpose(1, 2, 0)
 
     def torques(self, y, mc):
         """Optimal torques tau, shape (n_c, m), eq. (27)."""
-        return np.array(self._fns['tau'](y, column(mc), self.theta))
+        return self._fns['tau'](y, column(mc), self.theta)[0][:, :, 0].T
 
     def costates_from_torques(self, X, tau, mc):
         """psi_2 = 2 M_t (J^T J)^{-1} J^T tau, the inverse of eq. (27), shape (3, m)."""
-        return np.array(self._fns['psi_2'](X, tau, column(mc), self.theta))
+        return self._fns['psi_2'](X, tau, column(mc), self.theta)[0][:, :, 0].T
 
     def trajectory(self, y, mc):
         """
@@ -189,9 +194,9 @@ class CanonicalSystem:
         See `trajectory_outputs`.
         """
         out = self._fns['trajectory'](y, column(mc), self.theta)
-        return tuple(np.array(v) for v in out)
+        return tuple(v[:, :, 0].T for v in out)
 
     def hamiltonian(self, y, tau, mc):
         """H, shape (1, m), and H_tau, shape (n_c, m), eq. (33), for arbitrary torques."""
         H, H_tau = self._fns['H'](y, tau, column(mc), self.theta)
-        return np.array(H), np.array(H_tau)
+        return H[:, :, 0].T, H_tau[:, :, 0].T

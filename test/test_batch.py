@@ -1,0 +1,51 @@
+"""BatchedFunction: the same numbers as CasADi's own mapped call, node first, dense."""
+
+from cable_balance_planner.core.batch import BatchedFunction
+from cable_balance_planner.core.limits import _limit_functions
+from cable_balance_planner.core.pmp import _canonical_functions
+import casadi as ca
+import numpy as np
+from numpy.testing import assert_array_equal
+import pytest
+
+
+def reference(function, args, m):
+    """Evaluate node by node with CasADi's DM call: list of (m, rows, cols)."""
+    out = [np.zeros((m,) + function.sparsity_out(i).shape) for i in range(function.n_out())]
+    for k in range(m):
+        node = [a[:, k] if a.shape[1] == m else a[:, 0] for a in args]
+        for i, value in enumerate(function.call([ca.DM(v) for v in node])):
+            out[i][k] = np.array(value)
+    return out
+
+
+def test_sparse_outputs_and_shared_inputs():
+    x, p = ca.SX.sym('x', 3), ca.SX.sym('p', 2)
+    f = ca.Function('f', [x, p], [ca.jacobian(ca.vertcat(x[0] * p[0], x[2] ** 2, p[1]), x),
+                                  x[1] + p[1]])
+    batched = BatchedFunction(f, (False, True))
+    rng = np.random.default_rng(3)
+    for m in (1, 5, 7, 5):                       # a repeated size reuses its buffers
+        args = [rng.normal(size=(3, m)), rng.normal(size=(2, 1))]
+        for got, want in zip(batched(*args), reference(f, args, m)):
+            assert got.shape == want.shape
+            assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize('library', ['canonical', 'limits'])
+def test_the_compiled_jacobians_agree_with_the_dm_call(library):
+    rng = np.random.default_rng(5)
+    m, n = 6, 3
+    if library == 'canonical':
+        f = _canonical_functions(n)['f_jac']
+        args = [rng.normal(size=(12 + n, m)), rng.uniform(size=(n, 1)),
+                rng.uniform(1.0, 2.0, size=(14, 1))]
+        shared = (False, True, True)
+    else:
+        f = _limit_functions(n)['f_jac']
+        args = [rng.normal(size=(12 + n, m)), rng.normal(size=(n, m)),
+                rng.uniform(size=(4 * n + 2, m)), rng.uniform(size=(n, 1)),
+                rng.uniform(1.0, 2.0, size=(14, 1)), rng.uniform(1.0, 2.0, size=(12 + n, 1))]
+        shared = (False, False, False, True, True, True)
+    for got, want in zip(BatchedFunction(f, shared)(*args), reference(f, args, m)):
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
