@@ -49,3 +49,22 @@ def test_the_compiled_jacobians_agree_with_the_dm_call(library):
         shared = (False, False, False, True, True, True)
     for got, want in zip(BatchedFunction(f, shared)(*args), reference(f, args, m)):
         np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
+
+
+def test_threads_have_their_own_buffers():
+    """Concurrent calls (the node's worker threads) give each caller its own numbers."""
+    from concurrent.futures import ThreadPoolExecutor
+    x = ca.SX.sym('x', 4)
+    batched = BatchedFunction(ca.Function('f', [x], [ca.sin(x) * x[0]]), (False,))
+    rng = np.random.default_rng(1)
+    inputs = [rng.normal(size=(4, 50)) for _ in range(64)]
+
+    def work(a):
+        for _ in range(20):
+            out = batched(a)[0][:, :, 0].T
+        return out
+
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        results = list(pool.map(work, inputs))
+    for a, out in zip(inputs, results):
+        assert_array_equal(out, np.sin(a) * a[0])

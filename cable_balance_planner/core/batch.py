@@ -7,10 +7,12 @@ into a dense DM and then a NumPy array: for the Jacobians of the BVP that conver
 more than the evaluation. `BatchedFunction` maps the function once per number of nodes
 (`casadi.Function.map` with the shared inputs not repeated), binds NumPy buffers to it
 (`casadi.Function.buffer`: no copies through DM) and scatters the nonzeros into dense
-(m, rows, cols) arrays with precomputed indices.
+(m, rows, cols) arrays with precomputed indices. A buffer binds one set of arrays at a
+time, so every thread has its own (the node plans in worker threads).
 """
 
 from collections import OrderedDict
+import threading
 
 import numpy as np
 
@@ -34,7 +36,7 @@ class BatchedFunction:
     def __init__(self, function, shared):
         self.function = function
         self.shared = tuple(bool(s) for s in shared)
-        self._maps = OrderedDict()
+        self._local = threading.local()
         self._outputs = []
         for i in range(function.n_out()):
             sparsity = function.sparsity_out(i)
@@ -44,13 +46,17 @@ class BatchedFunction:
                                   np.asarray(r) * cols + np.asarray(c)))
 
     def _mapped(self, m):
-        if m not in self._maps:
+        """Return this thread's (buffer, evaluate) of the function mapped over m nodes."""
+        maps = getattr(self._local, 'maps', None)
+        if maps is None:
+            maps = self._local.maps = OrderedDict()
+        if m not in maps:
             mapped = self.function.map(m, list(self.shared), [False] * len(self._outputs), {})
-            self._maps[m] = mapped.buffer()
-            if len(self._maps) > MAP_CACHE:
-                self._maps.popitem(last=False)
-        self._maps.move_to_end(m)
-        return self._maps[m]
+            maps[m] = mapped.buffer()
+            if len(maps) > MAP_CACHE:
+                maps.popitem(last=False)
+        maps.move_to_end(m)
+        return maps[m]
 
     def __call__(self, *args):
         """
