@@ -213,6 +213,18 @@ def test_slack_report(result):
     assert 'also below: cable_' in text
 
 
+
+def test_a_cable_along_its_limit_is_not_slack():
+    """With T >= 5 N active, the plan's cable runs along 5 N (to rounding): no slack report."""
+    from cable_balance_planner.core.robot import RobotParameters
+    limited = plan((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0, mode='fixed',
+                   robot=RobotParameters(min_tension=5.0), compare=False, time_budget=30.0)
+    assert limited.success and limited.constrained
+    assert np.min(limited.min_tension) == pytest.approx(5.0, abs=1e-6)
+    assert limited.tension_feasible
+    assert messages.slack_report(limited) is None
+
+
 def test_markers(header, result, trajectory):
     msg = messages.plan_markers(header, result, trajectory)
     assert msg.markers[0].action == Marker.DELETEALL

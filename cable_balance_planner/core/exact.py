@@ -15,22 +15,14 @@ from dataclasses import replace
 import numpy as np
 
 from .bvp import active_set
-from .limit_check import VIOLATION_TOL
+from .limit_check import dense_times, VIOLATION_TOL
 from .limits import ConstrainedSystem
 
 # Tolerance of the first, arc-finding solve (solve_bvp's relative residual).
 LOOSE_TOL = 3e-2
-# Samples per mesh interval on which switching times and the floor are looked for.
-SAMPLES = 16
 # Nodes added on either side of a switching time, at these fractions of the smallest mesh
 # interval (a kink then lies in an interval that is small whichever way it moves).
 GRADING = (0.3, 0.1, 0.03, 0.01)
-
-
-def dense_times(mesh, points=SAMPLES):
-    """`points` samples per mesh interval and the last node, shape (points (m - 1) + 1,)."""
-    s = np.arange(points) / points
-    return np.append((mesh[:-1, None] + np.diff(mesh)[:, None] * s).ravel(), mesh[-1])
 
 
 def switching_times(system, bvp):

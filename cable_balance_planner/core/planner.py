@@ -11,7 +11,7 @@ from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancin
                            solve_with_limits)
 from .direct import fastest_coarse_time, prepare, solve_coarse
 from .guess import coarse_guess
-from .limit_check import check_limits, dense_times, violation_message
+from .limit_check import check_limits, dense_times, violation_message, VIOLATION_TOL
 from .limits import ConstrainedSystem, limit_kinds
 from .model import RobotModel
 from .pmp import CanonicalSystem, N_CORE
@@ -271,9 +271,12 @@ def check_optimality(result, system, model, mc, options, deadline):
         if not passed:
             best = _better(best, _rebalance(fixed, system, model, options, deadline))
     if time.perf_counter() < deadline:
-        deadline += prepare_coarse(robot)
-        coarse = solve_coarse(robot, start, goal, tf, mc_fixed=mc, limits=robot.has_limits,
-                              time_limit=deadline - time.perf_counter())
+        coarse = result.coarse_solution     # the one the plan started from, if any
+        if coarse is None:
+            deadline += prepare_coarse(robot)
+            coarse = solve_coarse(robot, start, goal, tf, mc_fixed=mc,
+                                  limits=robot.has_limits,
+                                  time_limit=deadline - time.perf_counter())
         passed = (None if not coarse.success
                   else bool(coarse.objective >= best.objective * (1.0 - COARSE_MARGIN)))
         checks.append({'check': 'coarse direct solve (multi-start in the masses)',
@@ -440,11 +443,13 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
                                          deadline, max(coarse.objective, 1e-12),
                                          guess=guess, ladder=COARSE_BARRIER_LADDER,
                                          exact_first=True)
+        constrained.coarse_solution = coarse
         return constrained if constrained.success else None
     bvp = active_set(system, start, goal, guess.sol.x, guess.sol.y, guess.mc, guess.free,
                      options, deadline, balanced=mc is None,
                      mc_max=robot.counterweight_max)
     result = _result(bvp, system, model, start, goal, final_time, mode)
+    result.coarse_solution = coarse
     return _with_check(result, _dense_check(result)) if result.success else None
 
 
@@ -484,7 +489,9 @@ def _result(bvp, system, model, start, goal, final_time, mode):
     mc = result.counterweights
     result.objective = objective(system, sol.sol, mc, sol.x)
     result.min_tension, result.min_tension_time = minimum_tensions(system, sol.sol, mc, sol.x)
-    result.tension_feasible = bool(np.all(result.min_tension >= robot.min_tension))
+    # to the limits' tolerance: a cable along its limit holds it to rounding
+    result.tension_feasible = bool(np.all(result.min_tension >= robot.min_tension
+                                          - VIOLATION_TOL))
     return result
 
 

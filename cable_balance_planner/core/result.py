@@ -186,6 +186,8 @@ class PlanResult:
     unbalanced_status: object = None
     optimality_check: dict = field(default_factory=dict)
     limit_check: object = field(default=None, repr=False)
+    # the coarse direct solution the plan started from (the optimality check reuses it)
+    coarse_solution: object = field(default=None, repr=False)
     solve_time_ms: float = 0.0
     compare_time_ms: float = 0.0
     iterations: int = 0

@@ -39,6 +39,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.config import check_fields, JOINT_FIELDS  # noqa: F401 (check_fields: API)
+from ..core.limit_check import VIOLATION_TOL
 from ..core.report import reduction_percent
 
 # Point fields of a JointTrajectory, in message order.
@@ -303,15 +304,16 @@ def slack_report(result):
     Returns
     -------
     str or None
-        None if every tension stays >= min_tension for the whole motion; otherwise a
-        sentence naming the cable with the smallest tension, that tension and its time, and
-        the other cables that fall below.
+        None if every tension stays >= min_tension for the whole motion (to the limits'
+        tolerance `VIOLATION_TOL`: a plan whose cable runs along its limit holds it to
+        rounding); otherwise a sentence naming the cable with the smallest tension, that
+        tension and its time, and the other cables that fall below.
 
     """
     if result.min_tension is None:
         return None
     limit = result.robot.min_tension
-    low = np.flatnonzero(result.min_tension < limit)
+    low = np.flatnonzero(result.min_tension < limit - VIOLATION_TOL)
     if low.size == 0:
         return None
     i = int(low[np.argmin(result.min_tension[low])])
