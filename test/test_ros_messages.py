@@ -213,7 +213,6 @@ def test_slack_report(result):
     assert 'also below: cable_' in text
 
 
-
 def test_a_cable_along_its_limit_is_not_slack():
     """With T >= 5 N active, the plan's cable runs along 5 N (to rounding): no slack report."""
     from cable_balance_planner.core.robot import RobotParameters
