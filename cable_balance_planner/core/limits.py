@@ -73,9 +73,9 @@ N_LIM = 12
 # (`margins`) keeps z >= z_min and differs from it only while the end effector approaches
 # the floor faster than omega times its height. omega = FLOOR_OMEGA_TF / tf, at most
 # FLOOR_OMEGA_MAX: J within 1e-5 of the direct method with the plain bound z >= z_min on
-# the tests' diving tasks (tf 5 and 19 s); a larger omega needs finer meshes at the
-# contact, and from 800 / tf the first solve of a slow dive no longer converges.
-FLOOR_OMEGA_TF = 400.0
+# the tests' diving task (tf 5.1 s: 8e-7), 3e-6 above omega = 400 / tf on slow dives of
+# 10-20 s, whose first solve from a coarse guess then needs 300-1000 nodes or fails.
+FLOOR_OMEGA_TF = 200.0
 FLOOR_OMEGA_MAX = 40.0
 # Compiler flags of the limits library: its Jacobian is ~40000 instructions, which gcc -O2
 # takes 85 s to compile; these take ~18 s and run 1.4x slower than -O2 (3x faster than -O0).
