@@ -27,6 +27,12 @@ FAST_PATH_SHARE = 0.5
 HARD_FAST_PATH_SHARE = 0.2
 SLOW_MOTION_TIME = 5.0
 NEAR_ANCHOR_PLANE = 0.2
+# Intervals of the coarse direct solve, and for slow balanced motions (tf >
+# SLOW_MOTION_TIME), whose optima with heavy counterweights swing several times (on slow
+# paper-robot tasks 21 of 23 balanced plans instead of 19; in fixed mode 60 intervals cost
+# more than they help: 13 of 15 slow four- and six-cable plans instead of 15).
+COARSE_INTERVALS = 30
+SLOW_COARSE_INTERVALS = 60
 # The barrier continuation starts from the unconstrained optimum when its worst violation
 # is at most this fraction of the limit's scale (m g for tensions, the limit for torques,
 # 1 m for the floor), with at most BARRIER_SHARE of the time left; beyond, the coarse
@@ -159,7 +165,13 @@ def load_models(robot):
     return system, model
 
 
-def prepare_coarse(robot, minimum_time=False):
+def coarse_intervals(final_time, balanced):
+    """Return the intervals of the coarse direct solve of a motion of `final_time` s."""
+    slow = balanced and final_time > SLOW_MOTION_TIME
+    return SLOW_COARSE_INTERVALS if slow else COARSE_INTERVALS
+
+
+def prepare_coarse(robot, minimum_time=False, final_time=1.0, balanced=False):
     """
     Build the coarse direct solver's NLPs for `robot` once per process; return the seconds.
 
@@ -167,8 +179,9 @@ def prepare_coarse(robot, minimum_time=False):
     """
     t0 = time.perf_counter()
     finite = limit_kinds(robot)
-    prepare(robot.n_cables, least_violation=robot.has_limits, minimum_time=minimum_time,
-            tension_rows=finite[0] or finite[1])
+    prepare(robot.n_cables, coarse_intervals(final_time, balanced),
+            least_violation=robot.has_limits,
+            minimum_time=minimum_time, tension_rows=finite[0] or finite[1])
     return time.perf_counter() - t0
 
 
@@ -273,8 +286,9 @@ def check_optimality(result, system, model, mc, options, deadline):
     if time.perf_counter() < deadline:
         coarse = result.coarse_solution     # the one the plan started from, if any
         if coarse is None:
-            deadline += prepare_coarse(robot)
+            deadline += prepare_coarse(robot, final_time=tf, balanced=mc is None)
             coarse = solve_coarse(robot, start, goal, tf, mc_fixed=mc,
+                                  intervals=coarse_intervals(tf, mc is None),
                                   limits=robot.has_limits,
                                   time_limit=deadline - time.perf_counter())
         passed = (None if not coarse.success
@@ -427,8 +441,9 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     if remaining <= 0.0:
         return None
     if coarse is None:
-        deadline += prepare_coarse(robot)
+        deadline += prepare_coarse(robot, final_time=final_time, balanced=mc is None)
         coarse = solve_coarse(robot, start, goal, final_time, mc_fixed=mc,
+                              intervals=coarse_intervals(final_time, mc is None),
                               limits=robot.has_limits,
                               time_limit=deadline - time.perf_counter())
     if coarse.status == 'infeasible':
