@@ -286,11 +286,7 @@ def check_optimality(result, system, model, mc, options, deadline):
     if time.perf_counter() < deadline:
         coarse = result.coarse_solution     # the one the plan started from, if any
         if coarse is None:
-            deadline += prepare_coarse(robot, final_time=tf, balanced=mc is None)
-            coarse = solve_coarse(robot, start, goal, tf, mc_fixed=mc,
-                                  intervals=coarse_intervals(tf, mc is None),
-                                  limits=robot.has_limits,
-                                  time_limit=deadline - time.perf_counter())
+            coarse, deadline = _coarse_solve(robot, start, goal, tf, mc, deadline)
         passed = (None if not coarse.success
                   else bool(coarse.objective >= best.objective * (1.0 - COARSE_MARGIN)))
         checks.append({'check': 'coarse direct solve (multi-start in the masses)',
@@ -441,11 +437,7 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     if remaining <= 0.0:
         return None
     if coarse is None:
-        deadline += prepare_coarse(robot, final_time=final_time, balanced=mc is None)
-        coarse = solve_coarse(robot, start, goal, final_time, mc_fixed=mc,
-                              intervals=coarse_intervals(final_time, mc is None),
-                              limits=robot.has_limits,
-                              time_limit=deadline - time.perf_counter())
+        coarse, deadline = _coarse_solve(robot, start, goal, final_time, mc, deadline)
     if coarse.status == 'infeasible':
         return _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline)
     if not coarse.success:
@@ -466,6 +458,19 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     result = _result(bvp, system, model, start, goal, final_time, mode)
     result.coarse_solution = coarse
     return _with_check(result, _dense_check(result)) if result.success else None
+
+
+def _coarse_solve(robot, start, goal, final_time, mc, deadline):
+    """
+    Solve the coarse direct problem with the robot's limits; return it and the deadline.
+
+    The deadline is extended by the time of building the NLP (`prepare_coarse`).
+    """
+    deadline += prepare_coarse(robot, final_time=final_time, balanced=mc is None)
+    coarse = solve_coarse(robot, start, goal, final_time, mc_fixed=mc,
+                          intervals=coarse_intervals(final_time, mc is None),
+                          limits=robot.has_limits, time_limit=deadline - time.perf_counter())
+    return coarse, deadline
 
 
 def _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline):
