@@ -314,7 +314,7 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         state['iterations'] += result.iterations
         if result.status == 'success':
             state.update(t=result.sol.x, y=result.sol.y, mc=result.mc, free=result.free,
-                         eps=eps, best=(result, system), system=system)
+                         eps=eps, best=(result, system))
             J = objective(system, result.sol.sol, result.mc, result.sol.x)
             state['history'].append((eps, J))
         return result, system
