@@ -419,7 +419,7 @@ def _model_functions(n):
 
 def _eq15_functions(n):
     """
-    Build the model of ``MODEL_NOTES.md`` in matrix form, and the tensions of eq. (15).
+    Build the paper's model (eqs. 1-18) in matrix form, and the tensions of eq. (15).
 
     Written separately from :func:`_model_functions` (which regroups the same terms), so the
     two statements check each other in the oracle's own tests.
@@ -1327,7 +1327,7 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
 
 def model_terms(anchors, mass, radius, inertia, damping, gravity, counterweights, X, X_dot):
     """
-    Evaluate the matrices of eq. (18) at ``m`` states, as stated in ``MODEL_NOTES.md``.
+    Evaluate the matrices of eq. (18) of the paper at ``m`` states.
 
     Parameters
     ----------

@@ -1,8 +1,9 @@
 """
 Independent NumPy statement of the paper's model, for the tests only.
 
-Written from `MODEL_NOTES.md` with hand-derived derivatives (J_dot in closed form), sharing
-no code with the package: the package builds the same quantities symbolically in CasADi.
+Written from the paper's eqs. (1)-(18) with hand-derived derivatives (J_dot in closed
+form), sharing no code with the package: the package builds the same quantities
+symbolically in CasADi.
 """
 
 import numpy as np
@@ -44,7 +45,7 @@ def jacobian_rate(X, V, P):
 
 def matrices(X, V, mc, robot):
     """
-    Return M_t, N_t, G_t and J at one state, eq. (18) as written in MODEL_NOTES.md.
+    Return M_t, N_t, G_t and J at one state, eq. (18) of the paper.
 
     Parameters
     ----------
