@@ -91,7 +91,6 @@ class BatchedFunction:
             out.append(dense.reshape(m, rows, cols))
         return out
 
-
-def batched(functions, shared):
-    """Return {name: BatchedFunction} for a dict of functions with the same inputs."""
-    return {name: BatchedFunction(f, shared) for name, f in functions.items()}
+    def columns(self, *args):
+        """Evaluate a function of column outputs: each output as (rows, m), one column a node."""
+        return [v[:, :, 0].T for v in self(*args)]

@@ -233,27 +233,24 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
     return result
 
 
-def solve_with_limits(robot, model, start, goal, final_time, options, deadline, J_ref, *,
-                      mc_fixed=None, mc_max=np.inf, guess=None, delta_fraction=DELTA_FRACTION,
-                      ladder=BARRIER_LADDER, exact_first=False):
+def solve_with_limits(robot, start, goal, final_time, options, deadline, J_ref, guess, *,
+                      mc_fixed=None, mc_max=np.inf, delta_fraction=DELTA_FRACTION,
+                      ladder=BARRIER_LADDER):
     """
     Solve the problem with the robot's limits: the exact law, by barrier continuation.
 
-    The answer is the solution with the exact control law of the mixed limits
-    (`exact.solve_exact`): tried from the guess first (`exact_first`), else from the first
-    step of the barrier continuation, whose smooth BVPs (`limits.ConstrainedSystem` with
-    the weight w = eps J_ref / tf) have a larger basin. If the floor is active, its
-    barrier goes on along `ladder` (the mixed limits exact), each step started from the
-    one before. Where the exact law does not converge, the barrier continuation goes on
-    for every limit; a failed step is retried from the last success through intermediate
+    The answer is the solution with the exact control law of the limits
+    (`exact.solve_exact`): tried from the guess first, else from the first step of the
+    barrier continuation, whose smooth BVPs (`limits.ConstrainedSystem` with the weight
+    w = eps J_ref / tf) have a larger basin. Where the exact law does not converge from
+    there either, the barrier continuation goes on along `ladder`, each step started from
+    the one before; a failed step is retried from the last success through intermediate
     weights.
 
     Parameters
     ----------
     robot : RobotParameters
         With at least one finite limit.
-    model : RobotModel
-        For the initial guess.
     start, goal : ndarray, shape (3,)
         Rest positions at the ends of the motion.
     final_time : float
@@ -264,19 +261,17 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         time.perf_counter() value at which to give up.
     J_ref : float
         Objective scale of the barrier weight, (N m)^2 s (the unconstrained J).
+    guess : BVPSolution
+        Solution to start from (the unconstrained optimum, or the guess from a coarse
+        direct solution): ``sol.x``, ``sol.y``, ``mc``, ``free``.
     mc_fixed : ndarray, shape (n,), optional
         Fixed-mode counterweights; None: balanced mode.
     mc_max : float
         Upper counterweight bound of the balanced mode, kg.
-    guess : BVPSolution, optional
-        Solution to start from (the unconstrained optimum); default `initial_guess`.
     delta_fraction : float
         delta of the relaxed barrier relative to eps.
     ladder : tuple of float
         The eps of the steps, decreasing.
-    exact_first : bool
-        Try the exact law of the mixed limits (`exact.solve_exact`) from the guess before
-        any barrier step (for a guess close to the solution: the unconstrained optimum).
 
     Returns
     -------
@@ -291,20 +286,8 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
     def system_at(eps):
         return ConstrainedSystem(robot, eps * J_ref / tf, delta_fraction * eps)
 
-    if guess is not None and guess.sol is not None:
-        t, y, mc, free = guess.sol.x, guess.sol.y, guess.mc, guess.free
-    else:
-        t = np.linspace(0.0, tf, options.initial_nodes)
-        if balanced:
-            mc, at_bound = best_counterweights(model, *minimum_jerk(start, goal, tf, t), t,
-                                               mc_max)
-            free = ~at_bound
-        else:
-            mc, free = np.asarray(mc_fixed, dtype=float), np.zeros(system_at(1.0).n_cables,
-                                                                   bool)
-        y = initial_guess(system_at(ladder[0]), model, start, goal, tf, mc, t)
-    state = {'t': t, 'y': y, 'mc': mc, 'free': free, 'eps': None, 'iterations': 0,
-             'history': [], 'best': None}
+    state = {'t': guess.sol.x, 'y': guess.sol.y, 'mc': guess.mc, 'free': guess.free,
+             'eps': None, 'iterations': 0, 'history': [], 'best': None}
 
     def step(eps):
         system = system_at(eps)
@@ -327,12 +310,11 @@ def solve_with_limits(robot, model, start, goal, final_time, options, deadline, 
         excess = abs(J0 - J1) * e1 / (e0 - e1)      # J_eps - J_0 ~ c eps
         return excess <= BARRIER_ACCURACY * abs(J1) or state['eps'] == ladder[-1]
 
-    # the exact law: first from the guess (when asked), else from the first barrier step
-    if exact_first:
-        polished = _exact_polish(robot, start, goal, state, options, deadline, balanced,
-                                 mc_max, attempt_nodes, system_at(ladder[0]))
-        if polished is not None:
-            return polished
+    # the exact law: first from the guess, else from the first barrier step
+    polished = _exact_polish(robot, start, goal, state, options, deadline, balanced, mc_max,
+                             attempt_nodes, system_at(ladder[0]))
+    if polished is not None:
+        return polished
     # a first step that fails is tried again with a heavier, smoother barrier
     for eps in (ladder[0], FIRST_FALLBACK_EPS):
         result, system = step(eps)

@@ -143,9 +143,9 @@ def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
     H = tau^T tau + psi_1^T X_dot + psi_2^T X_ddot - lam^T g: eq. (33) with the limits.
 
     lam >= 0 are the multipliers of the margins g >= 0: those of the constrained
-    minimisation of H over tau (`exact_law`), or lam_k = -w phi'(g_k) of the barrier
-    w sum phi(g_k) in the running cost (`barrier_law`), whose gradients in the state are
-    the same terms.
+    minimisation of H over tau (the exact law, `_pdas`), or lam_k = -w phi'(g_k) of the
+    barrier w sum phi(g_k) in the running cost (the barrier law, `_newton`), whose
+    gradients in the state are the same terms.
     """
     X, X_dot, psi_1, psi_2, _ = split_state(y)
     X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
@@ -154,7 +154,7 @@ def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
 
 
 # Names of the compiled functions of `_limit_functions`.
-FUNCTION_NAMES = ('affine', 'kkt_jac', 'f', 'f_jac', 'trajectory', 'margins')
+FUNCTION_NAMES = ('affine', 'kkt_jac', 'f', 'f_jac', 'trajectory')
 
 
 @lru_cache(maxsize=None)
@@ -197,7 +197,6 @@ def _build_limit_functions(n):
         ca.Function('trajectory', args,
                     [X_ddot, tau, cable_lengths(X, robot), J @ X_dot, L_ddot,
                      pulley_angles(X, robot), cable_tensions(X, X_dot, X_ddot, tau, mc, robot)]),
-        ca.Function('margins', args, [g]),
     ]
     return functions
 
@@ -349,9 +348,10 @@ def _kkt_matrix(A, active):
 
 def _solve_batched(M, rhs):
     """np.linalg.solve of stacked systems; least squares for the (rare) singular ones."""
+    vector = rhs.ndim == 2
     try:
-        return np.linalg.solve(M, rhs[..., None])[..., 0] if rhs.ndim == 2 else (
-            np.linalg.solve(M, rhs))
+        x = np.linalg.solve(M, rhs[..., None] if vector else rhs)
+        return x[..., 0] if vector else x
     except np.linalg.LinAlgError:
         out = np.empty(rhs.shape)
         for i in range(M.shape[0]):
@@ -409,7 +409,7 @@ class ConstrainedSystem:
         self.n_cables = n = robot.n_cables
         self.n_y = N_CORE + n
         self.theta = robot_theta(robot)
-        self.kinds = kinds = limit_kinds(robot)
+        kinds = limit_kinds(robot)
         self.weight, self.delta = float(weight), float(delta)
         self.delta_state = float(delta if delta_state is None else delta_state)
         self.exact = bool(exact)
@@ -512,7 +512,7 @@ class ConstrainedSystem:
     def fun(self, y, mc):
         """f(y, mc) with the control law, shape (n_y, m)."""
         tau, lam, _, _, _ = self._law(y, mc)
-        return self._fns['f'](*self._args(y, tau.T, lam.T, mc))[0][:, :, 0].T
+        return self._fns['f'].columns(*self._args(y, tau.T, lam.T, mc))[0]
 
     def fun_jac(self, y, mc):
         """
@@ -533,15 +533,14 @@ class ConstrainedSystem:
         if active is None:
             H_tt = 2.0 * np.eye(n) + np.einsum('mkn,mk,mkl->mnl', A, D, A)
             dtau = -np.linalg.solve(H_tt, K + A.transpose(0, 2, 1) @ DG)
-            dlam = -DG - D[:, :, None] * (A @ dtau)
         else:
             rows = self._rows
-            A_r = A[:, rows]
             rhs = np.concatenate([-K - A.transpose(0, 2, 1) @ DG,
                                   -(active[:, :, None] * G[:, rows])], axis=1)
-            x = _solve_batched(_kkt_matrix(A_r, active), rhs)
+            x = _solve_batched(_kkt_matrix(A[:, rows], active), rhs)
             dtau = x[:, :n]
-            dlam = -DG - D[:, :, None] * (A @ dtau)
+        dlam = -DG - D[:, :, None] * (A @ dtau)
+        if active is not None:
             dlam[:, rows] = x[:, n:]
         f_y, f_tau, f_lam, f_mc = self._fns['f_jac'](*args)
         df = np.concatenate([f_y, f_mc], axis=2) + f_tau @ dtau + f_lam @ dlam
@@ -567,10 +566,4 @@ class ConstrainedSystem:
     def trajectory(self, y, mc):
         """X_ddot, tau, L, L_dot, L_ddot, beta, T at states y, as `CanonicalSystem`."""
         tau, lam, _, _, _ = self._law(y, mc)
-        return tuple(v[:, :, 0].T for v in self._fns['trajectory'](*self._args(
-            y, tau.T, lam.T, mc)))
-
-    def margins(self, y, mc):
-        """Normalised margins g_k at states y, shape (4 n + 2, m) (see `margins`)."""
-        tau, lam, _, _, _ = self._law(y, mc)
-        return self._fns['margins'](*self._args(y, tau.T, lam.T, mc))[0][:, :, 0].T
+        return tuple(self._fns['trajectory'].columns(*self._args(y, tau.T, lam.T, mc)))

@@ -402,13 +402,12 @@ def _failure(result, status, message):
 
 
 def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadline, J_ref,
-                       guess, ladder=BARRIER_LADDER, exact_first=True):
+                       guess, ladder=BARRIER_LADDER):
     """Solve with the limits in the control law from `guess`; check them densely."""
     robot = model.robot
-    bvp, system = solve_with_limits(robot, model, start, goal, final_time, options, deadline,
-                                    J_ref, mc_fixed=mc, mc_max=robot.counterweight_max,
-                                    guess=guess, ladder=ladder,
-                                    exact_first=exact_first)
+    bvp, system = solve_with_limits(robot, start, goal, final_time, options, deadline, J_ref,
+                                    guess, mc_fixed=mc, mc_max=robot.counterweight_max,
+                                    ladder=ladder)
     result = _result(bvp, system, model, start, goal, final_time, mode)
     result.constrained = True
     if not result.success:
@@ -448,8 +447,7 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
         # unconstrained law), else the barrier continuation
         constrained = _solve_constrained(model, start, goal, final_time, mode, mc, options,
                                          deadline, max(coarse.objective, 1e-12),
-                                         guess=guess, ladder=COARSE_BARRIER_LADDER,
-                                         exact_first=True)
+                                         guess=guess, ladder=COARSE_BARRIER_LADDER)
         constrained.coarse_solution = coarse
         return constrained if constrained.success else None
     bvp = active_set(system, start, goal, guess.sol.x, guess.sol.y, guess.mc, guess.free,

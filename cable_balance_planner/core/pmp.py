@@ -172,7 +172,7 @@ class CanonicalSystem:
 
     def fun(self, y, mc):
         """f(y, mc), ndarray shape (n_y, m), eqs. (24)-(26)."""
-        return self._fns['f'](y, column(mc), self.theta)[0][:, :, 0].T
+        return self._fns['f'].columns(y, column(mc), self.theta)[0]
 
     def fun_jac(self, y, mc):
         """df_dy, shape (n_y, n_y, m), and df_dmc, shape (n_y, n_c, m)."""
@@ -181,11 +181,11 @@ class CanonicalSystem:
 
     def torques(self, y, mc):
         """Optimal torques tau, shape (n_c, m), eq. (27)."""
-        return self._fns['tau'](y, column(mc), self.theta)[0][:, :, 0].T
+        return self._fns['tau'].columns(y, column(mc), self.theta)[0]
 
     def costates_from_torques(self, X, tau, mc):
         """psi_2 = 2 M_t (J^T J)^{-1} J^T tau, the inverse of eq. (27), shape (3, m)."""
-        return self._fns['psi_2'](X, tau, column(mc), self.theta)[0][:, :, 0].T
+        return self._fns['psi_2'].columns(X, tau, column(mc), self.theta)[0]
 
     def trajectory(self, y, mc):
         """
@@ -193,10 +193,8 @@ class CanonicalSystem:
 
         See `trajectory_outputs`.
         """
-        out = self._fns['trajectory'](y, column(mc), self.theta)
-        return tuple(v[:, :, 0].T for v in out)
+        return tuple(self._fns['trajectory'].columns(y, column(mc), self.theta))
 
     def hamiltonian(self, y, tau, mc):
         """H, shape (1, m), and H_tau, shape (n_c, m), eq. (33), for arbitrary torques."""
-        H, H_tau = self._fns['H'](y, tau, column(mc), self.theta)
-        return H[:, :, 0].T, H_tau[:, :, 0].T
+        return tuple(self._fns['H'].columns(y, tau, column(mc), self.theta))
