@@ -174,7 +174,9 @@ def test_limits_are_answered_at_once_and_sigterm_ends_a_long_solve(context, tmp_
             'exceed max_samples 1000 (parameter max_samples)')
         assert all('solve_time_ms' not in {kv.key for kv in listener.statuses[k].values}
                    for k in (2, 3))
-        assert node.rss_kb() - rss < 20_000
+        # 1e8 samples would take 800 MB per array; the running solve itself may grow by
+        # tens of MB meanwhile (its mesh refines), so the bound is far from both
+        assert node.rss_kb() - rss < 300_000
         node.process.send_signal(signal.SIGTERM)
         assert listener.wait_for([1], 30.0), node.output()
         rc = node.process.wait(60.0)            # well before the solve's 120 s budget
