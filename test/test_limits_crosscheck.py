@@ -266,5 +266,5 @@ def test_fastest_time_equals_the_direct_bisection(name):
     below = planner_module.plan(start, goal, tf - 5e-3, mode=mode, counterweights=mc,
                                 robot=robot)
     assert not below.success
-    # an infeasible plan carries the coarse minimum-time estimate (30 intervals)
+    # an infeasible plan carries the fastest time its own budget found (test_infeasible.py)
     assert abs(below.fastest_feasible_time - direct.time) < FASTEST_TOL

@@ -277,6 +277,21 @@ def test_min_tension_above_the_unconstrained_plan_is_kept(client):
     assert client.send('plan_request', plan_request(START, GOAL, TF)).level == 'OK'
 
 
+def test_an_infeasible_request_gets_an_error_with_the_fastest_feasible_time(client):
+    """0.3 s for Path 1 would need a pushing cable: ERROR, nothing published, the fastest tf."""
+    counts = {name: len(client.received[name]) for name in PLAN_OUTPUTS}
+    reply = client.send('plan_request', plan_request(START, GOAL, 0.3))
+    assert reply.level == 'ERROR'
+    message = reply.status.message
+    assert message.startswith('plan failed (infeasible): cable 2 would need -'), message
+    assert 'with T_min = 0 N; the fastest feasible motion time' in message
+    assert reply.values['status'] == 'infeasible' and reply.values['counterweights'] == 'nan'
+    # a missing number is 'nan' (doc/node.md); the direct method's bisection: 0.4825 s
+    assert abs(float(reply.values['fastest_feasible_time']) - 0.4825) < 5e-3
+    client.spin_for(0.3)
+    assert {name: len(client.received[name]) for name in PLAN_OUTPUTS} == counts
+
+
 def test_node_stays_responsive_while_solving(client):
     """A parameter service call is answered while requests are waiting to be solved."""
     before = {name: len(client.received[name]) for name in client.received}

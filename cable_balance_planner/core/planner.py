@@ -47,10 +47,14 @@ HARD_MOTION_TIME = 2.0
 # solution's discretisation error is ~0.2 % in J), shows a better minimum.
 MINIMALITY_TOL = 1e-6
 COARSE_MARGIN = 0.01
-# Relative half-width of the first bracket of `fastest_time` around the coarse estimate,
-# and the shortest tf it tries, s.
-BRACKET_STEP = 0.03
+# The search for the fastest feasible time around the coarse estimate (`bisect_fastest`):
+# its first step (s, then doubled until the bracket holds the answer), the width of its
+# final bracket (s) and the shortest tf it tries (s).
+FASTEST_STEP = 2e-3
+FASTEST_TOL = 1e-3
 MIN_BRACKET = 1e-3
+# Share of the remaining budget each trial of an infeasible request's search may use.
+TRIAL_SHARE = 0.5
 
 
 def check_request(robot, start, goal, final_time, mode, counterweights):
@@ -225,22 +229,24 @@ def compare_unbalanced(result, options, deadline=None):
         deadline = time.perf_counter() + options.time_budget
     reference = solve_plan(CanonicalSystem(robot), RobotModel(robot), result.start,
                            result.goal, result.final_time, 'fixed', np.zeros(robot.n_cables),
-                           options, deadline)
+                           options, deadline, fastest=False)
     result.unbalanced_status = reference.status
     if reference.success:
         result.objective_unbalanced = reference.objective
     return reference
 
 
-def solve_plan(system, model, start, goal, final_time, mode, mc, options, deadline):
+def solve_plan(system, model, start, goal, final_time, mode, mc, options, deadline, *,
+               fastest=True):
     """
     Solve one checked request within the limits of ``model.robot``; return a PlanResult.
 
     `solve_extremal` finds an extremal within the limits; `check_optimality` then makes
-    sure that it is a minimum worth reporting (and replaces it when it is not).
+    sure that it is a minimum worth reporting (and replaces it when it is not). `fastest`:
+    an infeasible request also gets its fastest feasible motion time.
     """
     result = solve_extremal(system, model, start, goal, final_time, mode, mc, options,
-                            deadline)
+                            deadline, fastest=fastest)
     if not result.success:
         return result
     return check_optimality(result, system, model, mc, options, deadline)
@@ -276,7 +282,8 @@ def check_optimality(result, system, model, mc, options, deadline):
     tolerance = MINIMALITY_TOL * max(abs(result.objective), 1e-12)
     if result.mode == 'balanced' and time.perf_counter() < deadline:
         fixed = solve_extremal(system, model, start, goal, tf, 'fixed',
-                               np.array(result.counterweights), options, deadline)
+                               np.array(result.counterweights), options, deadline,
+                               fastest=False)
         passed = not fixed.success or fixed.objective >= result.objective - tolerance
         checks.append({'check': 'fixed-mode optimum at the returned masses',
                        'objective': fixed.objective if fixed.success else None,
@@ -295,7 +302,8 @@ def check_optimality(result, system, model, mc, options, deadline):
                        **({} if coarse.success else {'note': coarse.message[:120]})})
         if passed is False:
             best = _better(best, _globalised(system, model, start, goal, tf, result.mode,
-                                             mc, options, deadline, coarse=coarse))
+                                             mc, options, deadline, coarse=coarse,
+                                             fastest=False))
     else:
         checks.append({'check': 'coarse direct solve', 'passed': None,
                        'note': 'no time left in the budget'})
@@ -334,7 +342,8 @@ def _rebalance(fixed, system, model, options, deadline):
     return _with_check(result, check) if check.feasible else None
 
 
-def solve_extremal(system, model, start, goal, final_time, mode, mc, options, deadline):
+def solve_extremal(system, model, start, goal, final_time, mode, mc, options, deadline, *,
+                   fastest=True):
     """
     Find an extremal of one checked request within the limits; return a PlanResult.
 
@@ -345,8 +354,9 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
        from that optimum.
     3. If either fails, the globalisation: a coarse direct solve with the limits
        (`direct.solve_coarse`) either proves the request infeasible (status
-       'infeasible', with the violation it cannot avoid and the fastest feasible time) or
-       gives the indirect method its guess: states, co-states, mu and masses.
+       'infeasible', with the violation it cannot avoid and, if `fastest`, the fastest
+       feasible time) or gives the indirect method its guess: states, co-states, mu and
+       masses.
     """
     robot = model.robot
     mc_max = robot.counterweight_max
@@ -377,7 +387,7 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
             if constrained.success:
                 return constrained
     globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
-                             deadline)
+                             deadline, fastest=fastest)
     if globalised is not None:
         return globalised
     failed = constrained or result
@@ -421,9 +431,11 @@ def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadli
 
 
 def _globalised(system, model, start, goal, final_time, mode, mc, options, deadline,
-                coarse=None):
+                coarse=None, fastest=True):
     """
     Solve from a coarse direct solution (`coarse`, or solved here), or prove infeasibility.
+
+    An infeasible request gets its fastest feasible time if `fastest` (`_infeasible`).
 
     Returns
     -------
@@ -438,7 +450,8 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     if coarse is None:
         coarse, deadline = _coarse_solve(robot, start, goal, final_time, mc, deadline)
     if coarse.status == 'infeasible':
-        return _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline)
+        return _infeasible(system, model, start, goal, final_time, mode, mc, coarse,
+                           options, deadline, fastest)
     if not coarse.success:
         return None
     guess = coarse_guess(coarse, robot, balanced=mc is None)
@@ -471,21 +484,128 @@ def _coarse_solve(robot, start, goal, final_time, mc, deadline):
     return coarse, deadline
 
 
-def _infeasible(robot, start, goal, final_time, mode, mc, coarse, deadline):
-    """Build the result of a request that no motion within the limits can satisfy."""
+def _infeasible(system, model, start, goal, final_time, mode, mc, coarse, options,
+                deadline, fastest):
+    """
+    Build the result of a request that no motion within the limits can satisfy.
+
+    With `fastest`, and while the budget lasts, it carries the fastest feasible motion
+    time: the coarse minimum-time estimate, then `bisect_fastest` with the indirect method
+    itself (a tf counts as feasible when `solve_extremal` finds a plan within the limits),
+    to `FASTEST_TOL`. The message says how far that got.
+    """
+    robot = model.robot
     result = PlanResult(success=False, status='infeasible', message=coarse.message,
                         mode=mode, start=start, goal=goal, final_time=final_time,
                         robot=robot, counterweights=None)
-    if time.perf_counter() < deadline:
-        deadline += prepare_coarse(robot, minimum_time=True)
-        fastest = fastest_coarse_time(robot, start, goal, mc_fixed=mc,
-                                      time_limit=deadline - time.perf_counter())
-        if fastest.status == 'success':
-            # the coarse estimate (limits at its nodes): fastest_time() refines it to 1 ms
-            result.fastest_feasible_time = float(fastest.final_time)
-            result.message += ('; the fastest feasible motion time found is about '
-                               f'{fastest.final_time:.3f} s')
+    if not fastest or time.perf_counter() >= deadline:
+        return result
+    deadline += prepare_coarse(robot, minimum_time=True)
+    estimate = fastest_coarse_time(robot, start, goal, mc_fixed=mc,
+                                   time_limit=deadline - time.perf_counter())
+    if estimate.status != 'success':
+        return result
+
+    def feasible(tf):
+        """True/False (no plan within its share); None once the budget is spent."""
+        now = time.perf_counter()
+        if now >= deadline:
+            return None
+        trial = solve_extremal(system, model, start, goal, tf, mode, mc, options,
+                               now + TRIAL_SHARE * (deadline - now), fastest=False)
+        return trial.success
+
+    hi, lo = bisect_fastest(feasible, float(estimate.final_time), FASTEST_TOL)
+    if hi is None:
+        result.fastest_feasible_time = float(estimate.final_time)
+        result.message += ('; the fastest feasible motion time is about '
+                           f'{estimate.final_time:.3f} s (a coarse estimate: no plan at it '
+                           'within the time budget)')
+    elif lo is not None and hi - lo <= FASTEST_TOL * (1.0 + 1e-9):
+        result.fastest_feasible_time = hi
+        result.message += (f'; the fastest feasible motion time found is {hi:.3f} s (to '
+                           f'{FASTEST_TOL * 1e3:g} ms)')
+    else:
+        result.fastest_feasible_time = hi
+        result.message += (f'; the fastest feasible motion time found is {hi:.3f} s (a plan '
+                           f'exists; not refined to {FASTEST_TOL * 1e3:g} ms within the time '
+                           'budget)')
     return result
+
+
+def bisect_fastest(feasible, estimate, tol, max_final_time=math.inf):
+    """
+    Bracket the smallest feasible motion time around an estimate, then bisect it.
+
+    Steps of `FASTEST_STEP` s, doubled each time, go down from the estimate while it is
+    feasible (to `MIN_BRACKET`) or up while it is not (to `max_final_time`); bisection then
+    narrows the bracket to `tol`.
+
+    Parameters
+    ----------
+    feasible : callable
+        feasible(tf) -> True, False, or None when it cannot tell any more (out of time:
+        the search stops with what it has).
+    estimate : float
+        First tf tried, s.
+    tol : float
+        Width of the final bracket, s.
+    max_final_time : float
+        Largest tf tried, s.
+
+    Returns
+    -------
+    hi : float or None
+        The smallest tf found feasible; None if none was.
+    lo : float or None
+        The largest tf below `hi` found infeasible (0.0 when the steps reached
+        `MIN_BRACKET`); None if unknown.
+
+    """
+    hi = lo = None
+    tf, step = estimate, FASTEST_STEP
+    verdict = feasible(tf)
+    if verdict is None:
+        return None, None
+    if verdict:
+        hi = tf
+        while lo is None:
+            tf = hi - step
+            if tf <= MIN_BRACKET:
+                lo = 0.0
+                break
+            verdict = feasible(tf)
+            if verdict is None:
+                return hi, None
+            if verdict:
+                hi = tf
+            else:
+                lo = tf
+            step *= 2.0
+    else:
+        lo = tf
+        while hi is None:
+            tf = lo + step
+            if tf > max_final_time:
+                return None, lo
+            verdict = feasible(tf)
+            if verdict is None:
+                return None, lo
+            if verdict:
+                hi = tf
+            else:
+                lo = tf
+            step *= 2.0
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        verdict = feasible(mid)
+        if verdict is None:
+            break
+        if verdict:
+            hi = mid
+        else:
+            lo = mid
+    return float(hi), float(lo)
 
 
 def _result(bvp, system, model, start, goal, final_time, mode):
@@ -540,8 +660,9 @@ def fastest_time(start, goal, *, mode='balanced', counterweights=None, robot=Non
 
     The cycle-time question of a pick-and-place cell, and what to ask after a request
     came back 'infeasible'. A coarse minimum-time direct solve (`direct.fastest_coarse_time`)
-    brackets the answer; a bisection of `plan` itself (feasible = a successful plan in the
-    given mode, every limit kept) refines it to `tol`.
+    estimates it; `bisect_fastest` brackets and bisects it with the planner itself
+    (feasible: `solve_extremal` finds a plan in the given mode with every limit kept, each
+    trial with its own time budget) to `tol`.
 
     Parameters
     ----------
@@ -583,19 +704,17 @@ def fastest_time(start, goal, *, mode='balanced', counterweights=None, robot=Non
                                                            counterweights, solver_options)
 
     def feasible(tf):
-        return plan(start, goal, tf, mode=mode, counterweights=counterweights, robot=robot,
-                    compare=False, **solver_options).success
+        system, model = load_models(robot)
+        options = make_options(solver_options)
+        deadline = time.perf_counter() + options.time_budget
+        return solve_extremal(system, model, start, goal, tf, mode, mc, options, deadline,
+                              fastest=False).success
 
-    lo, hi = _bracket(robot, start, goal, mc, feasible, max_final_time)
-    if hi is None:
-        return None
-    while hi - lo > tol:
-        mid = 0.5 * (lo + hi)
-        if feasible(mid):
-            hi = mid
-        else:
-            lo = mid
-    return float(hi)
+    coarse = fastest_coarse_time(robot, start, goal, mc_fixed=mc)
+    estimate = (float(coarse.final_time) if coarse.status == 'success'
+                and np.isfinite(coarse.final_time) else 1.0)
+    hi, _ = bisect_fastest(feasible, estimate, float(tol), max_final_time)
+    return hi
 
 
 def _hold_time(robot, start, goal, mode, counterweights, solver_options):
@@ -603,22 +722,3 @@ def _hold_time(robot, start, goal, mode, counterweights, solver_options):
     result = plan(start, goal, 1.0, mode=mode, counterweights=counterweights, robot=robot,
                   compare=False, **solver_options)
     return 0.0 if result.success else None
-
-
-def _bracket(robot, start, goal, mc, feasible, max_final_time):
-    """Return (lo, hi): lo infeasible (or 0), hi feasible (None if none found)."""
-    estimate = None
-    coarse = fastest_coarse_time(robot, start, goal, mc_fixed=mc)
-    if coarse.status == 'success' and np.isfinite(coarse.final_time):
-        estimate = float(coarse.final_time)
-    if estimate is None:
-        estimate = 1.0
-    hi = estimate * (1.0 + BRACKET_STEP)
-    while not feasible(hi):
-        hi *= 1.0 + 4.0 * BRACKET_STEP
-        if hi > max_final_time:
-            return 0.0, None
-    lo = estimate * (1.0 - BRACKET_STEP)
-    while lo > MIN_BRACKET and feasible(lo):
-        hi, lo = lo, lo * (1.0 - 4.0 * BRACKET_STEP)
-    return (lo if lo > MIN_BRACKET else 0.0), hi
