@@ -277,9 +277,11 @@ def _pdas(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
 
     A primal-dual active-set method (Hintermueller, Ito and Kunisch, 2002) vectorised over
     the nodes: each iteration solves the equality-constrained problem of the working set W
-    (the KKT system of `_kkt_matrix`) and takes as the next W the rows with
-    lam_k - c_k g_k > 0 (c_k = 2 / |A_k|^2), at most n of them. Started from the last
-    active sets it typically stops after one or two iterations.
+    and takes as the next W the rows with lam_k - c_k g_k > 0 (c_k = 2 / |A_k|^2), at most
+    n of them. With the Hessian 2 I the problem of W is a projection: tau = tau_0 +
+    A_W^T lam_W / 2 from tau_0 = -q / 2, with (A_W A_W^T / 2) lam_W = -g_W(tau_0), so each
+    iteration solves only a k x k system per node, and none where W is empty. Started from
+    the last active sets it typically stops after one or two iterations.
 
     Parameters
     ----------
@@ -300,22 +302,30 @@ def _pdas(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
 
     """
     m, k, n = A.shape
-    tau, lam = np.zeros((m, n)), np.zeros((m, k))
+    tau_0 = -0.5 * q
+    g_0 = np.einsum('mkn,mn->mk', A, tau_0) + b
+    G = 0.5 * np.einsum('mkn,mjn->mkj', A, A)        # dg/dlam_W on W: A A^T / 2
+    c = 1.0 / np.maximum(np.diagonal(G, axis1=1, axis2=2), 1e-300)
+    tol = PDAS_TOL * (1.0 + np.max(np.abs(q), axis=1))
+    lam = np.zeros((m, k))
     active = np.array(active, dtype=bool)
     converged = np.zeros(m, bool)
-    c = 2.0 / np.maximum(np.einsum('mkn,mkn->mk', A, A), 1e-300)
-    scale = 1.0 + np.max(np.abs(q), axis=1)
+    diagonal = np.arange(k)
     todo = np.arange(m)
     for _ in range(PDAS_ITERATIONS):
-        Aa, aa = A[todo], active[todo]
-        x = _solve_batched(_kkt_matrix(Aa, aa),
-                           np.concatenate([-q[todo], -(aa * b[todo])], axis=1))
-        tau[todo], lam[todo] = x[:, :n], x[:, n:]
-        g = np.einsum('mkn,mn->mk', Aa, x[:, :n]) + b[todo]
-        ok = (np.all(x[:, n:] >= -PDAS_TOL * scale[todo, None], axis=1)
-              & np.all(g >= -PDAS_TOL, axis=1))
+        aa = active[todo]
+        lt = np.zeros((todo.size, k))
+        some = np.flatnonzero(aa.any(axis=1))
+        if some.size:
+            a = aa[some]
+            M = np.where(a[:, :, None] & a[:, None, :], G[todo[some]], 0.0)
+            M[:, diagonal, diagonal] += ~a
+            lt[some] = _solve_batched(M, -(a * g_0[todo[some]]))
+        gt = g_0[todo] + np.einsum('mkj,mj->mk', G[todo], lt)
+        lam[todo] = lt
+        ok = np.all(lt >= -tol[todo, None], axis=1) & np.all(gt >= -PDAS_TOL, axis=1)
         converged[todo[ok]] = True
-        score = x[:, n:] - c[todo] * g
+        score = lt - c[todo] * gt
         new = score > 0.0
         # at most n rows: the n of the highest score (independent rows, else singular)
         crowded = np.flatnonzero(new.sum(axis=1) > n)
@@ -327,8 +337,53 @@ def _pdas(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
         todo = todo[~ok]
         if todo.size == 0:
             break
+    tau = tau_0 + 0.5 * np.einsum('mkn,mk->mn', A, lam)
     lam = np.where(active, np.maximum(lam, 0.0), 0.0)
     return tau, lam, active, converged
+
+
+def _exact_law_derivatives(A, active, K, G, k_all, rows):
+    """
+    d(tau) and d(lam) of the exact law on its active arcs, from the KKT system of W.
+
+    2 d(tau) - A_W^T d(lam_W) = -K and A_W d(tau) = -G_W give d(tau) = (-K + A_W^T
+    d(lam_W)) / 2 with (A_W A_W^T / 2) d(lam_W) = A_W K / 2 - G_W: a k x k system at the
+    nodes where W is not empty, none elsewhere (d(tau) = -K / 2 there).
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, k, n)
+        The law's rows of dg/dtau.
+    active : ndarray of bool, shape (m, k)
+    K : ndarray, shape (m, n, p)
+        dH_tau/d(y, mc) at fixed (tau, lam).
+    G : ndarray, shape (m, k, p)
+        The law's rows of dg/d(y, mc) at fixed tau.
+    k_all : int
+        Number of margins (the rows of d(lam)).
+    rows : ndarray of int, shape (k,)
+        The law's rows among them.
+
+    Returns
+    -------
+    dtau : ndarray, shape (m, n, p)
+    dlam : ndarray, shape (m, k_all, p)
+
+    """
+    m, k, _ = A.shape
+    dtau = -0.5 * K
+    dlam = np.zeros((m, k_all, K.shape[2]))
+    some = np.flatnonzero(active.any(axis=1))
+    if some.size:
+        As, a = A[some], active[some]
+        At = As.transpose(0, 2, 1)
+        M = np.where(a[:, :, None] & a[:, None, :], 0.5 * (As @ At), 0.0)
+        M[:, np.arange(k), np.arange(k)] += ~a
+        rhs = a[:, :, None] * (0.5 * (As @ K[some]) - G[some])
+        dl = _solve_batched(M, rhs)
+        dtau[some] += 0.5 * (At @ dl)
+        dlam[np.ix_(some, rows)] = dl
+    return dtau, dlam
 
 
 def _kkt_matrix(A, active):
@@ -462,14 +517,21 @@ class ConstrainedSystem:
         m = y.shape[1]
         q, A, b = self._affine(y, mc)
         warm = self._warm.get(m)
-        W = np.tile(self._w, (m, 1))            # barrier weight of each margin and node
         tau, active = -0.5 * q, None
+        if self.exact and self._rows.size:
+            rows = self._rows
+            start = warm[1] if warm is not None else np.zeros((m, rows.size), bool)
+            tau, lam_rows, active, converged = _pdas(q, A[:, rows], b[:, rows], start)
+            self._warm[m] = (tau, active)
+            if np.all(converged):
+                # the exact law everywhere: no barrier term
+                lam = np.zeros(b.shape)
+                lam[:, rows] = lam_rows
+                return tau, lam, A, np.zeros(b.shape), active
+        W = np.tile(self._w, (m, 1))            # barrier weight of each margin and node
         if self.exact:
             W[:] = 0.0
             if self._rows.size:
-                rows = self._rows
-                start = warm[1] if warm is not None else np.zeros((m, rows.size), bool)
-                tau, lam_rows, active, converged = _pdas(q, A[:, rows], b[:, rows], start)
                 bad = ~converged
                 if np.any(bad):
                     # no KKT point at these states (limits that contradict each other):
@@ -529,6 +591,12 @@ class ConstrainedSystem:
         K_y, K_mc, G_y, G_mc = self._fns['kkt_jac'](*args)
         K = np.concatenate([K_y, K_mc], axis=2)
         G = np.concatenate([G_y, G_mc], axis=2)
+        if active is not None and not np.any(D):
+            dtau, dlam = _exact_law_derivatives(A[:, self._rows], active, K,
+                                                G[:, self._rows], lam.shape[1], self._rows)
+            f_y, f_tau, f_lam, f_mc = self._fns['f_jac'](*args)
+            df = np.concatenate([f_y, f_mc], axis=2) + f_tau @ dtau + f_lam @ dlam
+            return df[:, :, :n_y].transpose(1, 2, 0), df[:, :, n_y:].transpose(1, 2, 0)
         DG = D[:, :, None] * G
         if active is None:
             H_tt = 2.0 * np.eye(n) + np.einsum('mkn,mk,mkl->mnl', A, D, A)
