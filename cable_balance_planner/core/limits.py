@@ -355,6 +355,7 @@ def _exact_law_derivatives(A, active, K, G, k_all, rows):
     A : ndarray, shape (m, k, n)
         The law's rows of dg/dtau.
     active : ndarray of bool, shape (m, k)
+        The active set W of each node.
     K : ndarray, shape (m, n, p)
         dH_tau/d(y, mc) at fixed (tau, lam).
     G : ndarray, shape (m, k, p)
