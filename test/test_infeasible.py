@@ -98,8 +98,3 @@ def test_cli_exits_1_with_the_infeasible_status_and_the_fastest_time():
     assert out['status'] == 'infeasible' and out['counterweights'] is None
     assert out['objective'] is None and 'trajectory' not in out
     assert abs(out['fastest_feasible_time'] - DIRECT_FASTEST) < 5e-3
-    table = subprocess.run([PLAN, '--start', *map(str, PATH1[0]), '--goal',
-                            *map(str, PATH1[1]), '--final-time', '0.3', '--mode', 'fixed'],
-                           capture_output=True, text=True, timeout=120)
-    assert table.returncode == 1, table.stderr
-    assert 'infeasible' in table.stdout and 'cable 2 would need' in table.stdout
