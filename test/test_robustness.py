@@ -58,3 +58,36 @@ def test_of_two_minima_in_the_masses_the_better_one_is_returned():
     assert result.success, result.message
     assert result.objective < 0.0583 * (1 + 1e-3)
     assert result.optimality_check['level'] == 'checked'
+
+
+def test_a_slow_balanced_move_converges_through_the_fixed_mode_stage():
+    """
+    Paper robot, tf 10.6 s, balanced, default limits: from the bench's seeded set (seed 7).
+
+    The balanced BVP started from the coarse direct solution wanders off in the masses and
+    exhausts the mesh; the globalisation therefore first solves the fixed-mode problem at
+    the coarse masses and then releases them. The answer is a minimum for its own masses,
+    KKT in the masses holds, and it is below the coarse J it started from. (The direct
+    method with N = 200 and its multi-start finds 0.089578 on this task, the indirect
+    answer 0.089577: benchmarks/bench_robustness.py --paper 60.)
+    """
+    from cable_balance_planner.core import planner
+    start, goal, tf = (0.1877, -0.0979, 0.5931), (0.2294, -0.4108, 1.4448), 10.6154
+    robot = RobotParameters()
+    system, model = planner.load_models(robot)
+    options = planner.make_options({'time_budget': BUDGET})
+    deadline = planner.time.perf_counter() + BUDGET
+    coarse, deadline = planner._coarse_solve(robot, np.array(start), np.array(goal), tf, None,
+                                             deadline)
+    assert coarse.success, coarse.message
+    result = planner._globalised(system, model, np.array(start), np.array(goal), tf,
+                                 'balanced', None, options, deadline, coarse=coarse)
+    assert result is not None and result.success and result.limits_feasible
+    assert result.objective < coarse.objective
+    free = (result.counterweights > 0.0) & (result.counterweights < robot.counterweight_max)
+    assert free.any()
+    assert np.all(np.abs(result.dJ_dmc[free]) <= options.kkt_tol)
+    fixed = plan(start, goal, tf, mode='fixed', counterweights=result.counterweights,
+                 compare=False, time_budget=BUDGET)
+    # two solves at the default tol agree in J to ~2e-6 (planner.MINIMALITY_TOL: 1e-5)
+    assert fixed.success and fixed.objective >= result.objective * (1 - 1e-5)

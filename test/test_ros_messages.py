@@ -224,6 +224,25 @@ def test_a_cable_along_its_limit_is_not_slack():
     assert messages.slack_report(limited) is None
 
 
+@pytest.mark.parametrize('passed, replaced, verdict', [
+    ((True, True), False, 'passed'),
+    ((False, True), True, 'replaced by a better minimum'),
+    ((True, None), False, 'incomplete: no answer from the coarse direct solve'),
+    ((None, None), False, 'incomplete: no answer from the fixed-mode optimum at the returned '
+                          'masses, coarse direct solve'),
+])
+def test_optimality_check_verdict_says_which_checks_gave_no_answer(result, passed, replaced,
+                                                                   verdict):
+    checks = [{'check': 'fixed-mode optimum at the returned masses', 'passed': passed[0]},
+              {'check': 'coarse direct solve', 'passed': passed[1]}]
+    checked = dataclasses.replace(result, optimality_check={'level': 'checked',
+                                                            'checks': checks,
+                                                            'replaced': replaced})
+    assert messages.result_values(checked)['optimality_check'] == verdict
+    # a plan that was not checked (n = 3, tf <= 2 s) has no such key
+    assert 'optimality_check' not in messages.result_values(result)
+
+
 def test_markers(header, result, trajectory):
     msg = messages.plan_markers(header, result, trajectory)
     assert msg.markers[0].action == Marker.DELETEALL

@@ -39,13 +39,19 @@ SLOW_COARSE_INTERVALS = 60
 # direct solve gives the guess.
 SMALL_VIOLATION = 0.2
 BARRIER_SHARE = 0.5
+# Share of the time left that the balanced solve from the fixed-mode solution at the
+# coarse masses may use before the balanced solve from the coarse solution itself gets
+# the rest (`_globalised`).
+REBALANCE_SHARE = 0.5
 # Minimality checks (`check_optimality`) run for more than three cables or slower motions
 # (s), where the extremals found from the minimum-jerk guess are known not to be minima.
 HARD_MOTION_TIME = 2.0
 # Relative margin of the checks: a fixed-mode J lower than the balanced one by more than
-# MINIMALITY_TOL, or a coarse J lower by more than COARSE_MARGIN (the coarse direct
-# solution's discretisation error is ~0.2 % in J), shows a better minimum.
-MINIMALITY_TOL = 1e-6
+# MINIMALITY_TOL (two solves of one extremal at the default tol agree in J to ~2e-6: a
+# tighter margin restarts the balanced solve for nothing), or a coarse J lower by more
+# than COARSE_MARGIN (the coarse direct solution's discretisation error is ~0.2 % in J),
+# shows a better minimum.
+MINIMALITY_TOL = 1e-5
 COARSE_MARGIN = 0.01
 # The search for the fastest feasible time around the coarse estimate (`bisect_fastest`):
 # its first step (s, then doubled until the bracket holds the answer), the width of its
@@ -284,11 +290,16 @@ def check_optimality(result, system, model, mc, options, deadline):
         fixed = solve_extremal(system, model, start, goal, tf, 'fixed',
                                np.array(result.counterweights), options, deadline,
                                fastest=False)
-        passed = not fixed.success or fixed.objective >= result.objective - tolerance
+        if fixed.success:
+            passed = bool(fixed.objective >= result.objective - tolerance)
+        else:
+            # no fixed-mode plan found (the budget ran out, or no convergence): not checked
+            passed = None
         checks.append({'check': 'fixed-mode optimum at the returned masses',
                        'objective': fixed.objective if fixed.success else None,
-                       'passed': bool(passed)})
-        if not passed:
+                       'passed': passed,
+                       **({} if fixed.success else {'note': fixed.message[:120]})})
+        if passed is False:
             best = _better(best, _rebalance(fixed, system, model, options, deadline))
     if time.perf_counter() < deadline:
         coarse = result.coarse_solution     # the one the plan started from, if any
@@ -455,6 +466,31 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     if not coarse.success:
         return None
     guess = coarse_guess(coarse, robot, balanced=mc is None)
+    if mc is None:
+        # balanced: first the fixed-mode problem at the coarse masses, whose BVP has no
+        # flat directions in the masses, then the masses released from its solution (on
+        # slow motions the balanced BVP started from the coarse solution itself wanders
+        # off in the masses and exhausts the mesh)
+        fixed_guess = SimpleNamespace(sol=guess.sol, mc=guess.mc,
+                                      free=np.zeros(guess.mc.size, bool))
+        fixed = _from_coarse(system, model, start, goal, final_time, 'fixed', guess.mc,
+                             fixed_guess, options, deadline, coarse)
+        if fixed is not None:
+            share = time.perf_counter() + REBALANCE_SHARE * (deadline - time.perf_counter())
+            balanced = _rebalance(fixed, system, model, options, share)
+            if balanced is not None:
+                balanced.coarse_solution = coarse
+                return balanced
+    return _from_coarse(system, model, start, goal, final_time, mode, mc, guess, options,
+                        deadline, coarse)
+
+
+def _from_coarse(system, model, start, goal, final_time, mode, mc, guess, options, deadline,
+                 coarse):
+    """Solve the indirect problem from the guess of a coarse solution; None if it fails."""
+    robot = model.robot
+    if time.perf_counter() >= deadline:
+        return None
     if robot.has_limits:
         # the exact law from the coarse solution (where no limit is active it is the
         # unconstrained law), else the barrier continuation

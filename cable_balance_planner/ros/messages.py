@@ -279,10 +279,16 @@ def result_values(result):
     values.update(constrained=result.constrained)
     if result.fastest_feasible_time is not None:
         values.update(fastest_feasible_time=result.fastest_feasible_time)
-    if result.optimality_check.get('checks'):
-        values.update(optimality_check=('replaced by a better minimum'
-                                        if result.optimality_check.get('replaced')
-                                        else 'passed'))
+    checks = result.optimality_check.get('checks')
+    if checks:
+        if result.optimality_check.get('replaced'):
+            verdict = 'replaced by a better minimum'
+        elif all(c['passed'] for c in checks):
+            verdict = 'passed'
+        else:
+            verdict = 'incomplete: no answer from the ' + ', '.join(
+                c['check'] for c in checks if c['passed'] is None)
+        values.update(optimality_check=verdict)
     values.update(solve_time_ms=result.solve_time_ms,
                   compare_time_ms=getattr(result, 'compare_time_ms', 0.0),
                   iterations=result.iterations, nodes=result.nodes,
