@@ -466,11 +466,13 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     if not coarse.success:
         return None
     guess = coarse_guess(coarse, robot, balanced=mc is None)
-    if mc is None:
-        # balanced: first the fixed-mode problem at the coarse masses, whose BVP has no
-        # flat directions in the masses, then the masses released from its solution (on
-        # slow motions the balanced BVP started from the coarse solution itself wanders
-        # off in the masses and exhausts the mesh)
+    if mc is None and robot.n_cables == 3:
+        # balanced, three cables: first the fixed-mode problem at the coarse masses, then
+        # the masses released from its solution (on slow motions the balanced BVP started
+        # from the coarse solution itself wanders off in the masses and exhausts the mesh).
+        # With more cables the masses that balance the weight form a family (J(mc) is flat
+        # along it, J ~ 1e-7 on slow moves) and the released masses drift along it: there
+        # the balanced BVP from the coarse solution does better.
         fixed_guess = SimpleNamespace(sol=guess.sol, mc=guess.mc,
                                       free=np.zeros(guess.mc.size, bool))
         fixed = _from_coarse(system, model, start, goal, final_time, 'fixed', guess.mc,
