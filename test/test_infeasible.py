@@ -1,11 +1,11 @@
 """
 Requests that no motion within the limits can satisfy, as users meet them.
 
-The core's result, the CLI's JSON and exit code, and the search for the fastest feasible
-motion time (`planner.bisect_fastest`) that such a result carries. The node's ERROR status
-is in test_node.py. The fastest time is compared with the independent direct method's
-bisection (test_limits_crosscheck.py: 0.4825 s for Path 1 fixed with T_min = 0 N at
-N = 200, 0.4828 s at N = 60).
+The core's result, the CLI's JSON and exit code (and `--fastest`), and the search for the
+fastest feasible motion time (`planner.bisect_fastest`) that such a result carries. The
+node's ERROR status is in test_node.py. The fastest time is compared with the independent
+direct method's bisection (test_limits_crosscheck.py: 0.4825 s for Path 1 fixed with
+T_min = 0 N at N = 200, 0.4828 s at N = 60).
 """
 
 import json
@@ -98,3 +98,16 @@ def test_cli_exits_1_with_the_infeasible_status_and_the_fastest_time():
     assert out['status'] == 'infeasible' and out['counterweights'] is None
     assert out['objective'] is None and 'trajectory' not in out
     assert abs(out['fastest_feasible_time'] - DIRECT_FASTEST) < 5e-3
+
+
+def test_cli_fastest_prints_the_fastest_feasible_time_and_exits_0():
+    proc = subprocess.run([PLAN, '--start', *map(str, PATH1[0]), '--goal', *map(str, PATH1[1]),
+                           '--fastest', '--mode', 'fixed', '--json'],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stderr == '', proc.stderr
+    out = json.loads(proc.stdout)
+    assert set(out) == {'status', 'mode', 'start', 'goal', 'fastest_feasible_time', 'limits',
+                        'solve_time_ms'}
+    assert out['status'] == 'success' and out['mode'] == 'fixed'
+    assert abs(out['fastest_feasible_time'] - DIRECT_FASTEST) < 5e-3
+    assert out['limits']['min_tension'] == 0.0
