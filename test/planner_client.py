@@ -51,6 +51,7 @@ LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
 # Generous bounds for a loaded 2-core machine.
 START_TIMEOUT = 60.0
 REPLY_TIMEOUT = 60.0     # a cold compile cache costs ~10 s per robot size
+CALL_RETRY = 15.0        # s: a service call unanswered this long is sent again
 
 
 @contextlib.contextmanager
@@ -267,10 +268,22 @@ class PlannerClient:
         return reply
 
     def call(self, client, request, timeout=REPLY_TIMEOUT):
-        """Call a service and return its response."""
-        future = client.call_async(request)
-        assert self.spin_until(future.done, timeout), 'service call timed out'
-        return future.result()
+        """
+        Call a service and return its response.
+
+        Right after discovery a response can be lost although ``service_is_ready()`` holds
+        (the server's reply writer has not yet matched this client's reader: a known DDS
+        race; CI saw a get_parameters call time out after 60 s once). An unanswered call is
+        therefore sent again every `CALL_RETRY` s until `timeout`: parameter get and set
+        requests are idempotent.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            future = client.call_async(request)
+            if self.spin_until(future.done, min(CALL_RETRY, deadline - time.monotonic())):
+                return future.result()
+            client.remove_pending_request(future)
+            assert time.monotonic() < deadline, 'service call timed out'
 
     def set_parameters(self, values):
         """Set planner parameters (dict name -> value) one by one; return their results."""
