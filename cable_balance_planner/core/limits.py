@@ -310,7 +310,6 @@ def _pdas(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
     lam = np.zeros((m, k))
     active = np.array(active, dtype=bool)
     converged = np.zeros(m, bool)
-    diagonal = np.arange(k)
     todo = np.arange(m)
     for _ in range(PDAS_ITERATIONS):
         aa = active[todo]
@@ -318,9 +317,8 @@ def _pdas(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
         some = np.flatnonzero(aa.any(axis=1))
         if some.size:
             a = aa[some]
-            M = np.where(a[:, :, None] & a[:, None, :], G[todo[some]], 0.0)
-            M[:, diagonal, diagonal] += ~a
-            lt[some] = _solve_batched(M, -(a * g_0[todo[some]]))
+            lt[some] = _solve_batched(_working_set_matrix(G[todo[some]], a),
+                                      -(a * g_0[todo[some]]))
         gt = g_0[todo] + np.einsum('mkj,mj->mk', G[todo], lt)
         lam[todo] = lt
         ok = np.all(lt >= -tol[todo, None], axis=1) & np.all(gt >= -PDAS_TOL, axis=1)
@@ -371,20 +369,31 @@ def _exact_law_derivatives(A, active, K, G, k_all, rows):
     dlam : ndarray, shape (m, k_all, p)
 
     """
-    m, k, _ = A.shape
+    m = A.shape[0]
     dtau = -0.5 * K
     dlam = np.zeros((m, k_all, K.shape[2]))
     some = np.flatnonzero(active.any(axis=1))
     if some.size:
         As, a = A[some], active[some]
         At = As.transpose(0, 2, 1)
-        M = np.where(a[:, :, None] & a[:, None, :], 0.5 * (As @ At), 0.0)
-        M[:, np.arange(k), np.arange(k)] += ~a
         rhs = a[:, :, None] * (0.5 * (As @ K[some]) - G[some])
-        dl = _solve_batched(M, rhs)
+        dl = _solve_batched(_working_set_matrix(0.5 * (As @ At), a), rhs)
         dtau[some] += 0.5 * (At @ dl)
         dlam[np.ix_(some, rows)] = dl
     return dtau, dlam
+
+
+def _working_set_matrix(S, active):
+    """
+    Return the system of the working set's multipliers, shape (m, k, k).
+
+    S = A A^T / 2 on the rows and columns of W (`active`), the identity on the others, whose
+    multipliers are zero: the matrix of `_pdas` and `_exact_law_derivatives`.
+    """
+    k = S.shape[1]
+    M = np.where(active[:, :, None] & active[:, None, :], S, 0.0)
+    M[:, np.arange(k), np.arange(k)] += ~active
+    return M
 
 
 def _kkt_matrix(A, active):
@@ -592,25 +601,24 @@ class ConstrainedSystem:
         K_y, K_mc, G_y, G_mc = self._fns['kkt_jac'](*args)
         K = np.concatenate([K_y, K_mc], axis=2)
         G = np.concatenate([G_y, G_mc], axis=2)
+        rows = self._rows
         if active is not None and not np.any(D):
-            dtau, dlam = _exact_law_derivatives(A[:, self._rows], active, K,
-                                                G[:, self._rows], lam.shape[1], self._rows)
-            f_y, f_tau, f_lam, f_mc = self._fns['f_jac'](*args)
-            df = np.concatenate([f_y, f_mc], axis=2) + f_tau @ dtau + f_lam @ dlam
-            return df[:, :, :n_y].transpose(1, 2, 0), df[:, :, n_y:].transpose(1, 2, 0)
-        DG = D[:, :, None] * G
-        if active is None:
-            H_tt = 2.0 * np.eye(n) + np.einsum('mkn,mk,mkl->mnl', A, D, A)
-            dtau = -np.linalg.solve(H_tt, K + A.transpose(0, 2, 1) @ DG)
+            # the exact law at every node: the reduced KKT system of the active arcs
+            dtau, dlam = _exact_law_derivatives(A[:, rows], active, K, G[:, rows],
+                                                lam.shape[1], rows)
         else:
-            rows = self._rows
-            rhs = np.concatenate([-K - A.transpose(0, 2, 1) @ DG,
-                                  -(active[:, :, None] * G[:, rows])], axis=1)
-            x = _solve_batched(_kkt_matrix(A[:, rows], active), rhs)
-            dtau = x[:, :n]
-        dlam = -DG - D[:, :, None] * (A @ dtau)
-        if active is not None:
-            dlam[:, rows] = x[:, n:]
+            DG = D[:, :, None] * G
+            if active is None:
+                H_tt = 2.0 * np.eye(n) + np.einsum('mkn,mk,mkl->mnl', A, D, A)
+                dtau = -np.linalg.solve(H_tt, K + A.transpose(0, 2, 1) @ DG)
+            else:
+                rhs = np.concatenate([-K - A.transpose(0, 2, 1) @ DG,
+                                      -(active[:, :, None] * G[:, rows])], axis=1)
+                x = _solve_batched(_kkt_matrix(A[:, rows], active), rhs)
+                dtau = x[:, :n]
+            dlam = -DG - D[:, :, None] * (A @ dtau)
+            if active is not None:
+                dlam[:, rows] = x[:, n:]
         f_y, f_tau, f_lam, f_mc = self._fns['f_jac'](*args)
         df = np.concatenate([f_y, f_mc], axis=2) + f_tau @ dtau + f_lam @ dlam
         return df[:, :, :n_y].transpose(1, 2, 0), df[:, :, n_y:].transpose(1, 2, 0)

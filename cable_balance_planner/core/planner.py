@@ -733,7 +733,7 @@ def fastest_time(start, goal, *, mode='balanced', counterweights=None, robot=Non
 
     """
     robot = paper_robot() if robot is None else robot
-    make_options(solver_options)
+    options = make_options(solver_options)
     start, goal, _, mc = check_request(robot, start, goal, 1.0, mode, counterweights)
     if not float(tol) > 0.0:
         raise ValueError(f'tol must be > 0 s, got {tol}')
@@ -741,9 +741,9 @@ def fastest_time(start, goal, *, mode='balanced', counterweights=None, robot=Non
         return 0.0 if not robot.has_limits else _hold_time(robot, start, goal, mode,
                                                            counterweights, solver_options)
 
+    system, model = load_models(robot)
+
     def feasible(tf):
-        system, model = load_models(robot)
-        options = make_options(solver_options)
         deadline = time.perf_counter() + options.time_budget
         return solve_extremal(system, model, start, goal, tf, mode, mc, options, deadline,
                               fastest=False).success
