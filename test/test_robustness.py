@@ -91,3 +91,51 @@ def test_a_slow_balanced_move_converges_through_the_fixed_mode_stage():
                  compare=False, time_budget=BUDGET)
     # two solves at the default tol agree in J to ~2e-6 (planner.MINIMALITY_TOL: 1e-5)
     assert fixed.success and fixed.objective >= result.objective * (1 - 1e-5)
+
+
+def test_a_slow_six_cable_balanced_move_is_answered_within_the_objective_floor():
+    """
+    Hexagon robot, tf 6.1 s, balanced, default limits: a task the bench's set failed on.
+
+    The counterweights that balance six cables form a family along which J is flat (the
+    balanced BVP is singular in them); the fixed-mode optimum at the coarse masses has J
+    within the objective floor (1e-6 of the unbalanced minimum-jerk effort) above the bound
+    J >= 0, so no masses can do better by more than that, and it is the answer.
+    """
+    robot = RobotParameters(anchors=SIX)
+    start, goal, tf = (0.0683, 0.3061, 0.4475), (0.1115, 0.2085, 1.0083), 6.1488
+    result = plan(start, goal, tf, robot=robot, compare=False, time_budget=BUDGET)
+    assert result.success and result.limits_feasible, result.message
+    check = result.optimality_check
+    assert check['level'] == 'objective_floor' and check['checks'][0]['passed']
+    # the floor, computed here: minimum-norm torques of the minimum-jerk motion with mc = 0
+    params = (robot.mass, robot.pulley_radius, robot.pulley_inertia, robot.damping,
+              robot.gravity)
+    t = np.linspace(0.0, tf, 2001)
+    s = t / tf
+    d = (np.array(goal) - np.array(start))[:, None]
+    X = np.array(start)[:, None] + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+    X_dot = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / tf
+    X_ddot = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / tf ** 2
+    M_t, N_t, G_t, J = ref.model_terms(robot.P, *params, np.zeros(6), X, X_dot)
+    rhs = np.einsum('kij,jk->ik', M_t, X_ddot) + N_t + G_t
+    tau = -np.einsum('kni,kij,jk->nk', J, np.linalg.inv(np.einsum('kni,knj->kij', J, J)),
+                     rhs)
+    power = np.sum(tau ** 2, axis=0)
+    effort = np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t))
+    assert check['checks'][0]['floor'] == pytest.approx(1e-6 * effort, rel=1e-3)
+    assert 0.0 < result.objective <= 1e-6 * effort
+    # a motion the robot can make: the torques drive it (eq. 18), every cable pulls,
+    # rest at both ends
+    sample = result.sample(1001)
+    residual = ref.inverse_dynamics_residual(robot.P, *params, result.counterweights,
+                                             sample.X, sample.X_dot, sample.X_ddot,
+                                             sample.tau)
+    assert np.abs(residual).max() < 1e-9
+    T = ref.tensions(robot.P, *params, result.counterweights, sample.X, sample.X_dot,
+                     sample.X_ddot, sample.tau)
+    assert T.min() >= -1e-6
+    np.testing.assert_allclose(sample.X[:, [0, -1]], np.array([start, goal]).T, atol=1e-6)
+    np.testing.assert_allclose(sample.X_dot[:, [0, -1]], 0.0, atol=1e-6)
+    assert np.all(result.counterweights >= 0.0)
+    assert np.all(result.counterweights <= robot.counterweight_max)

@@ -68,6 +68,20 @@ def best_counterweights(model, X, X_dot, X_ddot, t, mc_max):
     return res.x, res.active_mask != 0
 
 
+def unbalanced_effort(model, start, goal, final_time, nodes=101):
+    """
+    J (eq. 32) of the minimum-jerk motion without counterweights: the effort's scale.
+
+    The inverse-dynamics torques of `minimum_jerk` with mc = 0, integrated by the
+    trapezoidal rule on `nodes` uniform nodes, (N m)^2 s.
+    """
+    t = np.linspace(0.0, final_time, nodes)
+    tau = model.inverse_dynamics(*minimum_jerk(start, goal, final_time, t),
+                                 np.zeros(model.robot.n_cables))
+    power = np.sum(tau ** 2, axis=0)
+    return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
+
+
 def initial_guess(system, model, start, goal, final_time, mc, t):
     """
     Build the initial guess of y on the mesh t from the minimum-jerk motion.

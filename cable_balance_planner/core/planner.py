@@ -10,7 +10,7 @@ from .bvp import active_set, budget_message, SolverOptions
 from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                            solve_with_limits)
 from .direct import fastest_coarse_time, prepare, solve_coarse
-from .guess import coarse_guess
+from .guess import coarse_guess, unbalanced_effort
 from .limit_check import check_limits, dense_times, violation_message, VIOLATION_TOL
 from .limits import ConstrainedSystem, limit_kinds
 from .model import RobotModel
@@ -53,6 +53,14 @@ HARD_MOTION_TIME = 2.0
 # shows a better minimum.
 MINIMALITY_TOL = 1e-5
 COARSE_MARGIN = 0.01
+# The objective floor of balanced mode, relative to the effort of the unbalanced
+# minimum-jerk motion (`guess.unbalanced_effort`): a plan whose J is at most this far
+# above the lower bound J >= 0 cannot be improved by more, whatever the masses. Slow moves
+# of four- and six-cable robots reach it (counterweights that balance the motion: J ~ 1e-9
+# of that effort at the coarse masses), where the balancing masses form a family along
+# which J is flat, the balanced BVP is singular in them and its final solve diverges; the
+# fixed-mode optimum at the coarse masses (`_at_floor`) is then the answer.
+OBJECTIVE_FLOOR = 1e-6
 # The search for the fastest feasible time around the coarse estimate (`bisect_fastest`):
 # its first step (s, then doubled until the bracket holds the answer), the width of its
 # final bracket (s) and the shortest tf it tries (s).
@@ -277,6 +285,8 @@ def check_optimality(result, system, model, mc, options, deadline):
     and whether the answer was replaced.
     """
     robot = model.robot
+    if result.optimality_check.get('level') == 'objective_floor':
+        return result       # within the floor of the bound J >= 0: no better plan exists
     hard = robot.n_cables > 3 or result.final_time > HARD_MOTION_TIME
     if not hard:
         result.optimality_check = {'level': 'extremal', 'checks': [], 'replaced': False,
@@ -383,12 +393,21 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
     bvp = solve_balancing(system, model, start, goal, final_time, options, mc_fixed=mc,
                           mc_max=mc_max, deadline=min(deadline, fast_deadline))
     result = _result(bvp, system, model, start, goal, final_time, mode)
-    constrained, unconstrained_violation = None, None
+    constrained, unconstrained_violation, late = None, None, False
     if result.success:
         check = _dense_check(result)
         if check.feasible:
             return _with_check(result, check)
         unconstrained_violation = violation_message(check.worst)
+        # slow balanced moves of more than three cables: the limits change the balancing
+        # masses entirely (J 1e-11 -> 5e-2 at the unconstrained ones), so the
+        # globalisation goes first and the barrier from this optimum only gets what is left
+        late = mc is None and robot.n_cables > 3 and final_time > SLOW_MOTION_TIME
+        if late:
+            globalised = _globalised(system, model, start, goal, final_time, mode, mc,
+                                     options, deadline, fastest=fastest)
+            if globalised is not None:
+                return globalised
         if -check.worst['relative'] <= SMALL_VIOLATION:
             # a small violation: the barrier continuation from this optimum, with a share
             # of what is left so that the globalisation keeps its time
@@ -397,10 +416,11 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
                                              options, share, result.objective, guess=bvp)
             if constrained.success:
                 return constrained
-    globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
-                             deadline, fastest=fastest)
-    if globalised is not None:
-        return globalised
+    if not (result.success and late):
+        globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
+                                 deadline, fastest=fastest)
+        if globalised is not None:
+            return globalised
     failed = constrained or result
     if time.perf_counter() >= deadline:
         return _failure(failed, 'time_budget', budget_message(options))
@@ -466,18 +486,22 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
     if not coarse.success:
         return None
     guess = coarse_guess(coarse, robot, balanced=mc is None)
-    if mc is None and robot.n_cables == 3:
-        # balanced, three cables: first the fixed-mode problem at the coarse masses, then
-        # the masses released from its solution (on slow motions the balanced BVP started
-        # from the coarse solution itself wanders off in the masses and exhausts the mesh).
-        # With more cables the masses that balance the weight form a family (J(mc) is flat
-        # along it, J ~ 1e-7 on slow moves) and the released masses drift along it: there
-        # the balanced BVP from the coarse solution does better.
+    if mc is None:
+        # balanced: first the fixed-mode problem at the coarse masses; if its J is within
+        # the objective floor, it is the answer. Otherwise, with three cables, the masses
+        # are released from its solution (on slow motions the balanced BVP started from
+        # the coarse solution itself wanders off in the masses and exhausts the mesh).
+        # With more cables the masses that balance the weight form a family along which
+        # J(mc) is flat and the released masses drift: there the balanced BVP from the
+        # coarse solution does better.
         fixed_guess = SimpleNamespace(sol=guess.sol, mc=guess.mc,
                                       free=np.zeros(guess.mc.size, bool))
         fixed = _from_coarse(system, model, start, goal, final_time, 'fixed', guess.mc,
                              fixed_guess, options, deadline, coarse)
-        if fixed is not None:
+        floor = objective_floor(model, start, goal, final_time)
+        if fixed is not None and fixed.objective <= floor:
+            return _at_floor(fixed, floor)
+        if fixed is not None and robot.n_cables == 3:
             share = time.perf_counter() + REBALANCE_SHARE * (deadline - time.perf_counter())
             balanced = _rebalance(fixed, system, model, options, share)
             if balanced is not None:
@@ -485,6 +509,33 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
                 return balanced
     return _from_coarse(system, model, start, goal, final_time, mode, mc, guess, options,
                         deadline, coarse)
+
+
+def objective_floor(model, start, goal, final_time):
+    """Return the objective floor of balanced mode, (N m)^2 s (`OBJECTIVE_FLOOR`)."""
+    return OBJECTIVE_FLOOR * unbalanced_effort(model, start, goal, final_time)
+
+
+def _at_floor(fixed, floor):
+    """
+    Turn a fixed-mode plan whose J is within the objective floor into the balanced answer.
+
+    J >= 0 for every plan, so no masses give a J lower by more than `floor`: the masses
+    are optimal to that tolerance (their gradient dJ/dmc = -mu(tf) stays in the result).
+    """
+    robot = fixed.robot
+    mc = np.asarray(fixed.counterweights)
+    fixed.mode = 'balanced'
+    fixed.active_bounds = [int(i) for i in np.flatnonzero(
+        (mc <= 0.0) | (mc >= robot.counterweight_max))]
+    fixed.message = (f'{fixed.message} Balanced to the objective floor: J = '
+                     f'{fixed.objective:.3g} <= {floor:.3g} (N m)^2 s, {OBJECTIVE_FLOOR:g} '
+                     'of the unbalanced minimum-jerk effort.')
+    fixed.optimality_check = {
+        'level': 'objective_floor', 'replaced': False,
+        'checks': [{'check': 'objective within the floor above its lower bound 0',
+                    'objective': fixed.objective, 'floor': floor, 'passed': True}]}
+    return fixed
 
 
 def _from_coarse(system, model, start, goal, final_time, mode, mc, guess, options, deadline,
