@@ -243,6 +243,15 @@ def test_optimality_check_verdict_says_which_checks_gave_no_answer(result, passe
     assert 'optimality_check' not in messages.result_values(result)
 
 
+def test_a_plan_balanced_to_the_objective_floor_says_so(result):
+    check = {'level': 'objective_floor', 'replaced': False,
+             'checks': [{'check': 'objective within the floor above its lower bound 0',
+                         'objective': 1e-9, 'floor': 2e-6, 'passed': True}]}
+    floor = dataclasses.replace(result, optimality_check=check)
+    assert (messages.result_values(floor)['optimality_check']
+            == 'passed: J within the objective floor')
+
+
 def test_markers(header, result, trajectory):
     msg = messages.plan_markers(header, result, trajectory)
     assert msg.markers[0].action == Marker.DELETEALL

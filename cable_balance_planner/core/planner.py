@@ -282,7 +282,8 @@ def check_optimality(result, system, model, mc, options, deadline):
       method from it.
 
     The outcome is in ``result.optimality_check``: what was checked, the objectives found,
-    and whether the answer was replaced.
+    and whether the answer was replaced. A balanced plan already within the objective
+    floor (`_at_floor`) needs neither check: no plan is lower by more than the floor.
     """
     robot = model.robot
     if result.optimality_check.get('level') == 'objective_floor':

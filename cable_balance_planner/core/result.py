@@ -148,7 +148,10 @@ class PlanResult:
     unbalanced_status : str or None
         Status of the unbalanced comparison, when made.
     optimality_check : dict
-        What was checked before ``success`` (see `planner.plan`).
+        What was checked before ``success`` (`planner.check_optimality`): ``level``
+        ('extremal', 'checked', or 'objective_floor' for a balanced J within
+        `planner.OBJECTIVE_FLOOR` of the unbalanced minimum-jerk effort), ``checks`` and
+        ``replaced``.
     solve_time_ms : float
         The whole call, the comparison included.
     compare_time_ms : float

@@ -281,7 +281,9 @@ def result_values(result):
         values.update(fastest_feasible_time=result.fastest_feasible_time)
     checks = result.optimality_check.get('checks')
     if checks:
-        if result.optimality_check.get('replaced'):
+        if result.optimality_check.get('level') == 'objective_floor':
+            verdict = 'passed: J within the objective floor'
+        elif result.optimality_check.get('replaced'):
             verdict = 'replaced by a better minimum'
         elif all(c['passed'] for c in checks):
             verdict = 'passed'
