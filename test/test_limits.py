@@ -149,6 +149,30 @@ def test_constrained_jacobians_match_finite_differences(n_cables, exact):
     system = ConstrainedSystem(robot, 1e-2, 1e-3, exact=exact)
     if exact:
         assert system.active_limits(y, mc).any()       # the arcs' Jacobians are tested
+    assert_jacobians_match_finite_differences(system, y, mc)
+
+
+def test_jacobians_match_finite_differences_where_the_limits_contradict():
+    """
+    At states where no torques keep every limit the exact law falls back to the barrier.
+
+    With T >= 15 N and |tau| <= 0.3 N m, six of the nine states have no KKT point, three
+    have active arcs: the Jacobian of that mixed law (the barrier's 2 I + A^T D A in the
+    torque block, its multipliers kept) against central differences.
+    """
+    _, y, mc = binding_states(3, points=9)
+    robot = RobotParameters(min_tension=15.0, max_tension=60.0, max_torque=0.3,
+                            min_height=0.2)
+    system = ConstrainedSystem(robot, 1e-2, 1e-3, exact=True)
+    _, _, _, D, active = system._law(y, mc)
+    barrier = np.any(D != 0.0, axis=1)
+    assert barrier.any() and active[~barrier].any()      # both kinds of nodes
+    assert_jacobians_match_finite_differences(system, y, mc)
+
+
+def assert_jacobians_match_finite_differences(system, y, mc):
+    """fun_jac of `system` against central differences of fun, in y and in mc."""
+    n_cables = mc.size
     df_dy, df_dmc = system.fun_jac(y, mc)
     h = 1e-6
     for i in range(system.n_y):

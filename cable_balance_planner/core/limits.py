@@ -612,13 +612,19 @@ class ConstrainedSystem:
                 H_tt = 2.0 * np.eye(n) + np.einsum('mkn,mk,mkl->mnl', A, D, A)
                 dtau = -np.linalg.solve(H_tt, K + A.transpose(0, 2, 1) @ DG)
             else:
+                # the barrier law where no KKT point exists (D there), the exact law
+                # elsewhere: the tau block is the barrier's H_tautau = 2 I + A^T D A
                 rhs = np.concatenate([-K - A.transpose(0, 2, 1) @ DG,
                                       -(active[:, :, None] * G[:, rows])], axis=1)
-                x = _solve_batched(_kkt_matrix(A[:, rows], active), rhs)
+                M = _kkt_matrix(A[:, rows], active)
+                M[:, :n, :n] += np.einsum('mkn,mk,mkl->mnl', A, D, A)
+                x = _solve_batched(M, rhs)
                 dtau = x[:, :n]
             dlam = -DG - D[:, :, None] * (A @ dtau)
             if active is not None:
-                dlam[:, rows] = x[:, n:]
+                # the exact law's multipliers (zero where the barrier law holds, D zero
+                # where the exact law does)
+                dlam[:, rows] += x[:, n:]
         f_y, f_tau, f_lam, f_mc = self._fns['f_jac'](*args)
         df = np.concatenate([f_y, f_mc], axis=2) + f_tau @ dtau + f_lam @ dlam
         return df[:, :, :n_y].transpose(1, 2, 0), df[:, :, n_y:].transpose(1, 2, 0)
