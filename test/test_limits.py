@@ -263,10 +263,11 @@ def test_masses_are_exactly_within_their_bounds():
     assert 1.0 in result.counterweights.tolist()
 
 
-def test_failed_results_carry_no_counterweights():
+def test_failed_results_carry_no_counterweights_and_say_what_was_tried():
     result = plan(*PATH1, time_budget=1e-3)
     assert not result.success and result.status == 'time_budget'
     assert result.counterweights is None
+    assert 'tried: unconstrained indirect solve (time_budget)' in result.message
     out = to_json_dict(result)
     assert out['counterweights'] is None and 'trajectory' not in out
 
@@ -281,3 +282,15 @@ def test_initial_mesh_larger_than_the_mesh_limit_is_refused():
     with pytest.raises(ValueError, match=r'^initial_nodes \(100000\) must not exceed '
                                          r'max_nodes \(3000\)$'):
         plan(*PATH1, initial_nodes=100000)
+
+
+def test_a_failure_lists_the_stages_it_tried_and_how_each_ended():
+    """A slow balanced move (27 s, bench seed 7) within 0.5 s: every stage is named."""
+    result = plan((-0.2592, -0.4993, 0.5971), (-0.1822, -0.2962, 1.4066), 27.2451,
+                  compare=False, time_budget=0.5)
+    assert not result.success and result.counterweights is None
+    assert result.message.startswith('no convergence within the time budget of 0.5 s; ')
+    tried = result.message.split('; tried: ')[1].split(' -> ')
+    assert tried[0].startswith('unconstrained indirect solve (')
+    assert tried[1].startswith('coarse direct solve (')
+    assert all(stage.endswith(')') for stage in tried)

@@ -18,6 +18,7 @@ import pytest
 BUDGET = 30.0
 SIX = tuple((1.2 * math.cos(k * math.pi / 3), 1.2 * math.sin(k * math.pi / 3), 1.6)
             for k in range(6))
+FOUR = ((1.0, 1.0, 1.6), (-1.0, 1.0, 1.6), (-1.0, -1.0, 1.6), (1.0, -1.0, 1.6))
 
 
 def test_near_the_anchor_plane_the_fixed_task_converges_to_the_direct_optimum():
@@ -93,17 +94,19 @@ def test_a_slow_balanced_move_converges_through_the_fixed_mode_stage():
     assert fixed.success and fixed.objective >= result.objective * (1 - 1e-5)
 
 
-def test_a_slow_six_cable_balanced_move_is_answered_within_the_objective_floor():
+def test_a_slow_four_cable_balanced_move_is_answered_within_the_objective_floor():
     """
-    Hexagon robot, tf 6.1 s, balanced, default limits: a task the bench's set failed on.
+    Square robot, tf 11.1 s, balanced, default limits: a task the bench's set failed on.
 
-    The counterweights that balance six cables form a family along which J is flat (the
-    balanced BVP is singular in them); the fixed-mode optimum at the coarse masses has J
-    within the objective floor (1e-6 of the unbalanced minimum-jerk effort) above the bound
-    J >= 0, so no masses can do better by more than that, and it is the answer.
+    The counterweights that balance more than three cables form a family along which J is
+    flat (the balanced BVP is singular in them); the fixed-mode optimum at the coarse
+    masses has J within the objective floor (1e-6 of the unbalanced minimum-jerk effort)
+    above the bound J >= 0, so no masses can do better by more than that: it is the answer.
+    (The hexagon robot's slow tasks end there too; the four-cable robot's limits library is
+    built by the other tests already.)
     """
-    robot = RobotParameters(anchors=SIX)
-    start, goal, tf = (0.0683, 0.3061, 0.4475), (0.1115, 0.2085, 1.0083), 6.1488
+    robot = RobotParameters(anchors=FOUR)
+    start, goal, tf = (-0.0577, -0.1235, 0.8194), (-0.3666, -0.7278, 1.1063), 11.1426
     result = plan(start, goal, tf, robot=robot, compare=False, time_budget=BUDGET)
     assert result.success and result.limits_feasible, result.message
     check = result.optimality_check
@@ -117,7 +120,7 @@ def test_a_slow_six_cable_balanced_move_is_answered_within_the_objective_floor()
     X = np.array(start)[:, None] + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
     X_dot = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / tf
     X_ddot = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / tf ** 2
-    M_t, N_t, G_t, J = ref.model_terms(robot.P, *params, np.zeros(6), X, X_dot)
+    M_t, N_t, G_t, J = ref.model_terms(robot.P, *params, np.zeros(4), X, X_dot)
     rhs = np.einsum('kij,jk->ik', M_t, X_ddot) + N_t + G_t
     tau = -np.einsum('kni,kij,jk->nk', J, np.linalg.inv(np.einsum('kni,knj->kij', J, J)),
                      rhs)

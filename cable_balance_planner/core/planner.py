@@ -395,18 +395,21 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
                           mc_max=mc_max, deadline=min(deadline, fast_deadline))
     result = _result(bvp, system, model, start, goal, final_time, mode)
     constrained, unconstrained_violation, late = None, None, False
+    # the stages tried and how each ended, for the message of a failure
+    tried = [f'unconstrained indirect solve ({result.status})']
     if result.success:
         check = _dense_check(result)
         if check.feasible:
             return _with_check(result, check)
         unconstrained_violation = violation_message(check.worst)
+        tried[0] = 'unconstrained indirect solve (converged, breaks a limit)'
         # slow balanced moves of more than three cables: the limits change the balancing
         # masses entirely (J 1e-11 -> 5e-2 at the unconstrained ones), so the
         # globalisation goes first and the barrier from this optimum only gets what is left
         late = mc is None and robot.n_cables > 3 and final_time > SLOW_MOTION_TIME
         if late:
             globalised = _globalised(system, model, start, goal, final_time, mode, mc,
-                                     options, deadline, fastest=fastest)
+                                     options, deadline, fastest=fastest, tried=tried)
             if globalised is not None:
                 return globalised
         if -check.worst['relative'] <= SMALL_VIOLATION:
@@ -417,27 +420,30 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
                                              options, share, result.objective, guess=bvp)
             if constrained.success:
                 return constrained
+            tried.append(f'limits from its optimum ({constrained.status})')
     if not (result.success and late):
         globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
-                                 deadline, fastest=fastest)
+                                 deadline, fastest=fastest, tried=tried)
         if globalised is not None:
             return globalised
     failed = constrained or result
     if time.perf_counter() >= deadline:
-        return _failure(failed, 'time_budget', budget_message(options))
+        return _failure(failed, 'time_budget', budget_message(options), tried)
     if unconstrained_violation:
         return _failure(failed, 'limits', f'no plan within the limits was found '
                         f'({failed.message}); the unconstrained optimum: '
-                        f'{unconstrained_violation}')
+                        f'{unconstrained_violation}', tried)
     if failed.status == 'time_budget':
         # a share of the budget ran out, then the coarse solve failed too
         return _failure(failed, 'no_convergence', 'neither the indirect method nor the '
-                        'coarse direct solve converged')
-    return _failure(failed, failed.status, failed.message)
+                        'coarse direct solve converged', tried)
+    return _failure(failed, failed.status, failed.message, tried)
 
 
-def _failure(result, status, message):
+def _failure(result, status, message, tried=()):
     """Turn a result into a failure with `status` and `message` (no masses)."""
+    if tried:
+        message = f'{message}; tried: {" -> ".join(tried)}'
     result.success, result.status, result.message = False, status, message
     result.counterweights = None
     return result
@@ -463,11 +469,12 @@ def _solve_constrained(model, start, goal, final_time, mode, mc, options, deadli
 
 
 def _globalised(system, model, start, goal, final_time, mode, mc, options, deadline,
-                coarse=None, fastest=True):
+                coarse=None, fastest=True, tried=None):
     """
     Solve from a coarse direct solution (`coarse`, or solved here), or prove infeasibility.
 
     An infeasible request gets its fastest feasible time if `fastest` (`_infeasible`).
+    Each stage and how it ended is appended to the list `tried`, if given.
 
     Returns
     -------
@@ -476,11 +483,18 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
 
     """
     robot = model.robot
+    note = tried.append if tried is not None else (lambda stage: None)
+
+    def outcome():
+        return 'time_budget' if time.perf_counter() >= deadline else 'failed'
+
     remaining = deadline - time.perf_counter()
     if remaining <= 0.0:
+        note('coarse direct solve (no time left)')
         return None
     if coarse is None:
         coarse, deadline = _coarse_solve(robot, start, goal, final_time, mc, deadline)
+        note(f'coarse direct solve ({coarse.status})')
     if coarse.status == 'infeasible':
         return _infeasible(system, model, start, goal, final_time, mode, mc, coarse,
                            options, deadline, fastest)
@@ -499,6 +513,8 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
                                       free=np.zeros(guess.mc.size, bool))
         fixed = _from_coarse(system, model, start, goal, final_time, 'fixed', guess.mc,
                              fixed_guess, options, deadline, coarse)
+        note('fixed mode at the coarse masses '
+             + (f'(J = {fixed.objective:.4g})' if fixed is not None else f'({outcome()})'))
         floor = objective_floor(model, start, goal, final_time)
         if fixed is not None and fixed.objective <= floor:
             return _at_floor(fixed, floor)
@@ -508,8 +524,12 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
             if balanced is not None:
                 balanced.coarse_solution = coarse
                 return balanced
-    return _from_coarse(system, model, start, goal, final_time, mode, mc, guess, options,
-                        deadline, coarse)
+            note(f'masses released from it ({outcome()})')
+    result = _from_coarse(system, model, start, goal, final_time, mode, mc, guess, options,
+                          deadline, coarse)
+    if result is None:
+        note(f'{mode} mode from the coarse solution ({outcome()})')
+    return result
 
 
 def objective_floor(model, start, goal, final_time):
