@@ -420,7 +420,7 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
                                              options, share, result.objective, guess=bvp)
             if constrained.success:
                 return constrained
-            tried.append(f'limits from its optimum ({constrained.status})')
+            tried.append(f'limits from the unconstrained optimum ({constrained.status})')
     if not (result.success and late):
         globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
                                  deadline, fastest=fastest, tried=tried)
