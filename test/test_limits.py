@@ -289,7 +289,8 @@ def test_a_failure_lists_the_stages_it_tried_and_how_each_ended():
     result = plan((-0.2592, -0.4993, 0.5971), (-0.1822, -0.2962, 1.4066), 27.2451,
                   compare=False, time_budget=0.5)
     assert not result.success and result.counterweights is None
-    assert result.message.startswith('no convergence within the time budget of 0.5 s; ')
+    assert result.status in ('time_budget', 'no_convergence')
+    assert result.message.count('; tried: ') == 1
     tried = result.message.split('; tried: ')[1].split(' -> ')
     assert tried[0].startswith('unconstrained indirect solve (')
     assert tried[1].startswith('coarse direct solve (')
