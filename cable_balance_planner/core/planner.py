@@ -421,7 +421,7 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
             if constrained.success:
                 return constrained
             tried.append(f'limits from the unconstrained optimum ({constrained.status})')
-    if not (result.success and late):
+    if not late:
         globalised = _globalised(system, model, start, goal, final_time, mode, mc, options,
                                  deadline, fastest=fastest, tried=tried)
         if globalised is not None:
@@ -440,10 +440,9 @@ def solve_extremal(system, model, start, goal, final_time, mode, mc, options, de
     return _failure(failed, failed.status, failed.message, tried)
 
 
-def _failure(result, status, message, tried=()):
-    """Turn a result into a failure with `status` and `message` (no masses)."""
-    if tried:
-        message = f'{message}; tried: {" -> ".join(tried)}'
+def _failure(result, status, message, tried):
+    """Turn a result into a failure with `status`, `message` and the stages `tried`."""
+    message = f'{message}; tried: {" -> ".join(tried)}'
     result.success, result.status, result.message = False, status, message
     result.counterweights = None
     return result
@@ -515,9 +514,10 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
                              fixed_guess, options, deadline, coarse)
         note('fixed mode at the coarse masses '
              + (f'(J = {fixed.objective:.4g})' if fixed is not None else f'({outcome()})'))
-        floor = objective_floor(model, start, goal, final_time)
-        if fixed is not None and fixed.objective <= floor:
-            return _at_floor(fixed, floor)
+        if fixed is not None:
+            floor = objective_floor(model, start, goal, final_time)
+            if fixed.objective <= floor:
+                return _at_floor(fixed, floor)
         if fixed is not None and robot.n_cables == 3:
             share = time.perf_counter() + REBALANCE_SHARE * (deadline - time.perf_counter())
             balanced = _rebalance(fixed, system, model, options, share)
