@@ -13,6 +13,7 @@ Environment: ``CABLE_BALANCE_PLANNER_CACHE`` (cache directory, default
 ``CABLE_BALANCE_PLANNER_JIT`` (``0`` disables compilation), ``CC`` (compiler).
 """
 
+import ctypes
 import hashlib
 import logging
 import os
@@ -97,6 +98,40 @@ def compile_functions(functions, name, cflags=_CFLAGS, *, names=None, key_files=
         _LOG.warning('compiling the model failed (%s); evaluating it in CasADi (slower)',
                      str(error).strip().splitlines()[-1] if str(error).strip() else error)
         return {f.name(): f for f in (built or build())}
+
+
+def compile_source(path, name, cflags=_CFLAGS):
+    """
+    Return the C file `path` compiled to a shared library and loaded, or None.
+
+    The library is cached like `compile_functions`' (keyed by the source text, the compiler
+    and the flags). None when compilation is disabled (``CABLE_BALANCE_PLANNER_JIT=0``),
+    no compiler is found or it fails: the caller then uses its NumPy code.
+
+    Returns
+    -------
+    ctypes.CDLL or None
+
+    """
+    if not jit_enabled():
+        return None
+    compiler = os.environ.get('CC') or shutil.which('cc') or shutil.which('gcc')
+    if not compiler:
+        _LOG.warning('no C compiler found; %s runs in NumPy (slower)', name)
+        return None
+    cflags = tuple(cflags) + tuple(f for f in _LINK_FLAGS if f not in cflags)
+    with open(path) as stream:
+        source = stream.read()
+    key = hashlib.sha256('\n'.join([source, compiler, *cflags]).encode()).hexdigest()[:16]
+    library = os.path.join(cache_dir(), f'{name}_{key}.so')
+    try:
+        if not os.path.exists(library):
+            _build(compiler, source, library, cflags)
+        return ctypes.CDLL(library)
+    except (OSError, subprocess.SubprocessError) as error:
+        _LOG.warning('compiling %s failed (%s); it runs in NumPy (slower)', name,
+                     str(error).strip().splitlines()[-1] if str(error).strip() else error)
+        return None
 
 
 def _source(functions, name):

@@ -22,19 +22,37 @@ from .limits import ConstrainedSystem
 LOOSE_TOL = 3e-2
 # Nodes added on either side of a switching time, at these fractions of the smallest mesh
 # interval (a kink then lies in an interval that is small whichever way it moves).
-GRADING = (0.3, 0.1, 0.03, 0.01)
+GRADING = (0.3, 0.1, 0.03, 0.01, 0.003)
+# Samples per mesh interval that find the switches, and per interval of these samples that
+# locate each (`switching_times`).
+SEARCH_POINTS = 8
+SWITCH_POINTS = 32
 
 
 def switching_times(system, bvp):
     """
     Return the times where the exact law's active set changes along a solution, shape (k,).
 
-    Midpoints of consecutive dense samples with different active sets.
+    Found between consecutive samples (`SEARCH_POINTS` per mesh interval) with different
+    active sets, then located to 1 / `SWITCH_POINTS` of that sample interval by the samples
+    in it: a switching time off by h / 32 leaves the kink of the next solve in a graded
+    interval too wide for the tolerance (one more mesh iteration, which costs as much as
+    the solve). An arc shorter than a sample interval may go unseen: its kinks then cost
+    mesh iterations, not accuracy.
     """
-    t = dense_times(bvp.sol.x)
+    t = dense_times(bvp.sol.x, SEARCH_POINTS)
     active = system.active_limits(bvp.sol.sol(t), bvp.mc)
     changed = np.flatnonzero(np.any(active[1:] != active[:-1], axis=1))
-    return 0.5 * (t[changed] + t[changed + 1])
+    if changed.size == 0:
+        return np.zeros(0)
+    # each bracket [t_c, t_c+1] sampled at its ends and SWITCH_POINTS - 1 points inside
+    s = np.arange(SWITCH_POINTS + 1) / SWITCH_POINTS
+    fine = t[changed, None] + (t[changed + 1] - t[changed])[:, None] * s
+    inner = system.active_limits(bvp.sol.sol(fine[:, 1:-1].ravel()), bvp.mc)
+    inner = inner.reshape(changed.size, SWITCH_POINTS - 1, -1)
+    sets = np.concatenate([active[changed, None], inner, active[changed + 1, None]], axis=1)
+    bracket, j = np.nonzero(np.any(sets[:, 1:] != sets[:, :-1], axis=2))
+    return 0.5 * (fine[bracket, j] + fine[bracket, j + 1])
 
 
 def refine_at_switches(system, bvp):

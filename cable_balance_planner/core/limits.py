@@ -45,6 +45,7 @@ from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dy
                        jacobian_rate, pulley_angles, robot_theta,
                        symbolic_robot)
 from .model import column
+from .pdas import pdas, solve_batched, working_set_matrix
 from .pmp import CanonicalSystem, N_CORE, split_state
 
 # Stand-ins for a limit that is off (its barrier weight is then zero as well): bounds so far
@@ -59,10 +60,8 @@ LINE_SEARCH_HALVINGS = 40
 NEWTON_TOL = 1e-8
 # Relative rounding level of the Newton objective, below which the line search accepts.
 ROUNDING = 1e-13
-# Iterations of the exact law's active-set method, and its tolerance on the normalised
-# margins and (relative to the torque scale) the multipliers.
-PDAS_ITERATIONS = 30
-PDAS_TOL = 1e-12
+# Numbers of nodes whose last law `ConstrainedSystem` keeps (nodes, midpoints, samples).
+LAW_CACHE = 4
 # Layout of the limit vector `lim` of the compiled functions, before the n torque limits:
 # the barrier weight of each kind (0 for a limit that is off), the deltas, the bounds and the
 # scales of the margins.
@@ -143,7 +142,7 @@ def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
     H = tau^T tau + psi_1^T X_dot + psi_2^T X_ddot - lam^T g: eq. (33) with the limits.
 
     lam >= 0 are the multipliers of the margins g >= 0: those of the constrained
-    minimisation of H over tau (the exact law, `_pdas`), or lam_k = -w phi'(g_k) of the
+    minimisation of H over tau (the exact law, `pdas.pdas`), or lam_k = -w phi'(g_k) of the
     barrier w sum phi(g_k) in the running cost (the barrier law, `_newton`), whose
     gradients in the state are the same terms.
     """
@@ -271,75 +270,6 @@ def _newton(tau, q, A, b, w, delta):  # noqa: D417 (q, A, b: the terms of the fo
     return x
 
 
-def _pdas(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
-    """
-    Minimise tau^T tau + q^T tau subject to A tau + b >= 0 at every node, exactly.
-
-    A primal-dual active-set method (Hintermueller, Ito and Kunisch, 2002) vectorised over
-    the nodes: each iteration solves the equality-constrained problem of the working set W
-    and takes as the next W the rows with lam_k - c_k g_k > 0 (c_k = 2 / |A_k|^2), at most
-    n of them. With the Hessian 2 I the problem of W is a projection: tau = tau_0 +
-    A_W^T lam_W / 2 from tau_0 = -q / 2, with (A_W A_W^T / 2) lam_W = -g_W(tau_0), so each
-    iteration solves only a k x k system per node, and none where W is empty. Started from
-    the last active sets it typically stops after one or two iterations.
-
-    Parameters
-    ----------
-    q : ndarray, shape (m, n)
-    A : ndarray, shape (m, k, n)
-    b : ndarray, shape (m, k)
-    active : ndarray of bool, shape (m, k)
-        Working set to start from.
-
-    Returns
-    -------
-    tau : ndarray, shape (m, n)
-    lam : ndarray, shape (m, k)
-        Multipliers (>= 0, zero off the active set).
-    active : ndarray of bool, shape (m, k)
-    converged : ndarray of bool, shape (m,)
-        False where the iterations found no KKT point (an empty feasible set).
-
-    """
-    m, k, n = A.shape
-    tau_0 = -0.5 * q
-    g_0 = np.einsum('mkn,mn->mk', A, tau_0) + b
-    G = 0.5 * np.einsum('mkn,mjn->mkj', A, A)        # dg/dlam_W on W: A A^T / 2
-    c = 1.0 / np.maximum(np.diagonal(G, axis1=1, axis2=2), 1e-300)
-    tol = PDAS_TOL * (1.0 + np.max(np.abs(q), axis=1))
-    lam = np.zeros((m, k))
-    active = np.array(active, dtype=bool)
-    converged = np.zeros(m, bool)
-    todo = np.arange(m)
-    for _ in range(PDAS_ITERATIONS):
-        aa = active[todo]
-        lt = np.zeros((todo.size, k))
-        some = np.flatnonzero(aa.any(axis=1))
-        if some.size:
-            a = aa[some]
-            lt[some] = _solve_batched(_working_set_matrix(G[todo[some]], a),
-                                      -(a * g_0[todo[some]]))
-        gt = g_0[todo] + np.einsum('mkj,mj->mk', G[todo], lt)
-        lam[todo] = lt
-        ok = np.all(lt >= -tol[todo, None], axis=1) & np.all(gt >= -PDAS_TOL, axis=1)
-        converged[todo[ok]] = True
-        score = lt - c[todo] * gt
-        new = score > 0.0
-        # at most n rows: the n of the highest score (independent rows, else singular)
-        crowded = np.flatnonzero(new.sum(axis=1) > n)
-        if crowded.size:
-            rank = np.argsort(-score[crowded], axis=1)[:, :n]
-            new[crowded] = False
-            new[crowded[:, None], rank] = True
-        active[todo] = np.where(ok[:, None], aa, new)
-        todo = todo[~ok]
-        if todo.size == 0:
-            break
-    tau = tau_0 + 0.5 * np.einsum('mkn,mk->mn', A, lam)
-    lam = np.where(active, np.maximum(lam, 0.0), 0.0)
-    return tau, lam, active, converged
-
-
 def _exact_law_derivatives(A, active, K, G, k_all, rows):
     """
     d(tau) and d(lam) of the exact law on its active arcs, from the KKT system of W.
@@ -377,23 +307,10 @@ def _exact_law_derivatives(A, active, K, G, k_all, rows):
         As, a = A[some], active[some]
         At = As.transpose(0, 2, 1)
         rhs = a[:, :, None] * (0.5 * (As @ K[some]) - G[some])
-        dl = _solve_batched(_working_set_matrix(0.5 * (As @ At), a), rhs)
+        dl = solve_batched(working_set_matrix(0.5 * (As @ At), a), rhs)
         dtau[some] += 0.5 * (At @ dl)
         dlam[np.ix_(some, rows)] = dl
     return dtau, dlam
-
-
-def _working_set_matrix(S, active):
-    """
-    Return the system of the working set's multipliers, shape (m, k, k).
-
-    S = A A^T / 2 on the rows and columns of W (`active`), the identity on the others, whose
-    multipliers are zero: the matrix of `_pdas` and `_exact_law_derivatives`.
-    """
-    k = S.shape[1]
-    M = np.where(active[:, :, None] & active[:, None, :], S, 0.0)
-    M[:, np.arange(k), np.arange(k)] += ~active
-    return M
 
 
 def _kkt_matrix(A, active):
@@ -409,19 +326,6 @@ def _kkt_matrix(A, active):
     M[:, n:, :n] = active[:, :, None] * A
     M[:, n + np.arange(k), n + np.arange(k)] = ~active
     return M
-
-
-def _solve_batched(M, rhs):
-    """np.linalg.solve of stacked systems; least squares for the (rare) singular ones."""
-    vector = rhs.ndim == 2
-    try:
-        x = np.linalg.solve(M, rhs[..., None] if vector else rhs)
-        return x[..., 0] if vector else x
-    except np.linalg.LinAlgError:
-        out = np.empty(rhs.shape)
-        for i in range(M.shape[0]):
-            out[i] = np.linalg.lstsq(M[i], rhs[i], rcond=None)[0]
-        return out
 
 
 @lru_cache(maxsize=None)
@@ -445,7 +349,7 @@ class ConstrainedSystem:
       relaxed log barrier w sum phi(g_k) of every limit (`_newton`): smooth, for the
       first steps of the continuation;
     - exact (``exact=True``): the torques solve the constrained minimisation of H over tau
-      subject to the mixed limits (`_pdas`), a continuous, piecewise smooth law that
+      subject to the mixed limits (`pdas.pdas`), a continuous, piecewise smooth law that
       switches between arcs. Its Jacobian is that of the active arc (a semismooth Newton
       method in solve_bvp). The floor enters as its mixed form of second order (see
       `margins`), like the tension limits.
@@ -503,6 +407,7 @@ class ConstrainedSystem:
         self._fns = _batched_functions(n)
         self._free = CanonicalSystem(robot)
         self._warm = {}     # number of nodes -> torques, active set of the last call
+        self._last = {}     # number of nodes -> y, mc and the law's result of the last call
 
     def _args(self, y, tau, lam, mc):
         return y, tau, lam, column(mc), self.theta, self.lim
@@ -510,6 +415,10 @@ class ConstrainedSystem:
     def _law(self, y, mc):
         """
         Torques, multipliers and derivative data of the control law at states y.
+
+        solve_bvp evaluates the Jacobian at the states where it has just evaluated the
+        right-hand side (the nodes, then the midpoints): the law of the last call with as
+        many nodes is reused when y and mc are the same. The arrays are shared: read only.
 
         Returns
         -------
@@ -525,13 +434,26 @@ class ConstrainedSystem:
 
         """
         m = y.shape[1]
+        mc = np.asarray(mc, dtype=float).ravel()
+        last = self._last.get(m)
+        if last is not None and np.array_equal(last[0], y) and np.array_equal(last[1], mc):
+            return last[2]
+        law = self._solve_law(y, mc)
+        self._last[m] = (np.array(y, dtype=float), mc.copy(), law)
+        if len(self._last) > LAW_CACHE:
+            del self._last[next(iter(self._last))]      # the oldest (dicts keep order)
+        return law
+
+    def _solve_law(self, y, mc):
+        """The control law at states y, computed (`_law`)."""
+        m = y.shape[1]
         q, A, b = self._affine(y, mc)
         warm = self._warm.get(m)
         tau, active = -0.5 * q, None
         if self.exact and self._rows.size:
             rows = self._rows
             start = warm[1] if warm is not None else np.zeros((m, rows.size), bool)
-            tau, lam_rows, active, converged = _pdas(q, A[:, rows], b[:, rows], start)
+            tau, lam_rows, active, converged = pdas(q, A[:, rows], b[:, rows], start)
             self._warm[m] = (tau, active)
             if np.all(converged):
                 # the exact law everywhere: no barrier term
@@ -618,7 +540,7 @@ class ConstrainedSystem:
                                       -(active[:, :, None] * G[:, rows])], axis=1)
                 M = _kkt_matrix(A[:, rows], active)
                 M[:, :n, :n] += np.einsum('mkn,mk,mkl->mnl', A, D, A)
-                x = _solve_batched(M, rhs)
+                x = solve_batched(M, rhs)
                 dtau = x[:, :n]
             dlam = -DG - D[:, :, None] * (A @ dtau)
             if active is not None:

@@ -15,7 +15,7 @@ from .limit_check import check_limits, dense_times, violation_message, VIOLATION
 from .limits import ConstrainedSystem, limit_kinds
 from .model import RobotModel
 from .pmp import CanonicalSystem, N_CORE
-from .result import minimum_tensions, objective, PlanResult
+from .result import evaluate, minimum_tensions, objective, PlanResult
 from .robot import paper_robot
 
 MODES = ('balanced', 'fixed')
@@ -736,7 +736,9 @@ def _result(bvp, system, model, start, goal, final_time, mode):
         result.active_bounds = [int(i) for i in np.flatnonzero(~bvp.free)]
     mc = result.counterweights
     result.objective = objective(system, sol.sol, mc, sol.x)
-    result.min_tension, result.min_tension_time = minimum_tensions(system, sol.sol, mc, sol.x)
+    # one dense evaluation serves the tension search and the limits' check (`_dense_check`)
+    result._dense = evaluate(system, sol.sol, mc, dense_times(sol.x))
+    result.min_tension, result.min_tension_time = minimum_tensions(result._dense)
     # to the limits' tolerance: a cable along its limit holds it to rounding
     result.tension_feasible = bool(np.all(result.min_tension >= robot.min_tension
                                           - VIOLATION_TOL))
@@ -750,7 +752,10 @@ def _clip_masses(mc, robot):
 
 def _dense_check(result):
     """Check the robot's limits on a dense sampling of a successful result (LimitCheck)."""
-    return check_limits(result.robot, result.evaluate(dense_times(result.mesh)))
+    samples = result._dense
+    if samples is None:
+        samples = result.evaluate(dense_times(result.mesh))
+    return check_limits(result.robot, samples)
 
 
 def _with_check(result, check):

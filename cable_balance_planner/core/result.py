@@ -7,8 +7,6 @@ import numpy as np
 # Gauss-Legendre points per mesh interval for the objective, eq. (32): exact for the
 # polynomial degree of the collocation solution and far below its error for tau^T tau.
 QUADRATURE_POINTS = 5
-# Samples per mesh interval of the search for the smallest tension.
-TENSION_SEARCH_POINTS = 16
 
 
 @dataclass(frozen=True)
@@ -72,22 +70,24 @@ def objective(system, sol, mc, mesh):
     return float(np.sum(w * np.sum(tau ** 2, axis=0)))
 
 
-def minimum_tensions(system, sol, mc, mesh):
+def minimum_tensions(samples):
     """
     Smallest tension of each cable and when it occurs, eq. (15).
 
-    A dense search (`TENSION_SEARCH_POINTS` per mesh interval) finds the smallest sample,
-    which a parabola through it and its neighbours refines.
+    The smallest of dense samples (`limit_check.dense_times` of the mesh: 16 per mesh
+    interval) is refined by a parabola through it and its neighbours.
+
+    Parameters
+    ----------
+    samples : Trajectory
+        The solution evaluated at the dense times.
 
     Returns
     -------
     T_min, t_min : ndarray, shape (n,)
 
     """
-    h = np.diff(mesh)
-    s = np.arange(TENSION_SEARCH_POINTS) / TENSION_SEARCH_POINTS
-    t = np.append((mesh[:-1, None] + h[:, None] * s).ravel(), mesh[-1])
-    T = evaluate(system, sol, mc, t).T
+    t, T = samples.t, samples.T
     k = np.argmin(T, axis=1)
     rows = np.arange(T.shape[0])
     T_min, t_min = T[rows, k], t[k]
@@ -199,6 +199,8 @@ class PlanResult:
     mesh: np.ndarray = None
     sol: object = None
     _system: object = field(default=None, repr=False)
+    # the solution at the dense times of its mesh (`planner._result`), for the dense check
+    _dense: object = field(default=None, repr=False)
 
     def state(self, t):
         """Continuous solution y(t) = [X, X_dot, psi_1, psi_2, mu], shape (12 + n, m)."""
