@@ -48,8 +48,8 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks']),
-    # the C source of the exact control law's per-node problem, compiled at first use
-    package_data={'cable_balance_planner.core': ['pdas.c']},
+    # the C sources of the exact control law (per-node QP, one-call law), compiled at first use
+    package_data={'cable_balance_planner.core': ['pdas.c', 'law.c']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

@@ -15,7 +15,7 @@ from cable_balance_planner.core.limits import ConstrainedSystem
 from cable_balance_planner.core.model import RobotModel
 from cable_balance_planner.core.report import to_json_dict
 import numpy as np
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 import numpy_model
 import pytest
 from scipy.optimize import minimize
@@ -168,6 +168,35 @@ def test_jacobians_match_finite_differences_where_the_limits_contradict():
     barrier = np.any(D != 0.0, axis=1)
     assert barrier.any() and active[~barrier].any()      # both kinds of nodes
     assert_jacobians_match_finite_differences(system, y, mc)
+
+
+@pytest.mark.parametrize('case', ['binding 3', 'binding 4', 'contradicting'])
+def test_the_compiled_law_gives_what_the_numpy_path_gives(case):
+    """
+    law.c (affine terms, per-node QP and f in one C call) against the NumPy path.
+
+    The same f, Jacobians, torques, active sets and trajectory, at states with active arcs
+    and at states without a KKT point (where both take the barrier law).
+    """
+    if case == 'contradicting':
+        _, y, mc = binding_states(3, points=9)
+        robot = RobotParameters(min_tension=15.0, max_tension=60.0, max_torque=0.3,
+                                min_height=0.2)
+    else:
+        robot, y, mc = binding_states(int(case[-1]), points=15)
+    compiled = ConstrainedSystem(robot, 1e-2, 1e-3, exact=True)
+    if compiled._compiled is None:
+        pytest.skip('no C compiler (or CABLE_BALANCE_PLANNER_JIT=0): NumPy only')
+    numpy_path = ConstrainedSystem(robot, 1e-2, 1e-3, exact=True)
+    numpy_path._compiled = None
+    assert compiled.active_limits(y, mc).any()
+    assert_array_equal(compiled.active_limits(y, mc), numpy_path.active_limits(y, mc))
+    for name in ('fun', 'control_law'):
+        a, b = getattr(compiled, name)(y, mc), getattr(numpy_path, name)(y, mc)
+        assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
+    for a, b in [*zip(compiled.fun_jac(y, mc), numpy_path.fun_jac(y, mc)),
+                 *zip(compiled.trajectory(y, mc), numpy_path.trajectory(y, mc))]:
+        assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
 
 
 def assert_jacobians_match_finite_differences(system, y, mc):

@@ -13,7 +13,7 @@ import pytest
 
 
 def random_problems(rng, m, n, k):
-    """m nodes of n torques and k margins: feasible ones, and some with crossing limits."""
+    """Return m nodes of n torques and k margins, some with crossing limits."""
     q = 3.0 * rng.normal(size=(m, n))
     A = rng.normal(size=(m, k, n))
     b = rng.normal(size=(m, k)) + rng.uniform(0.0, 2.0, size=(m, 1))

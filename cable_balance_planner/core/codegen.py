@@ -100,13 +100,28 @@ def compile_functions(functions, name, cflags=_CFLAGS, *, names=None, key_files=
         return {f.name(): f for f in (built or build())}
 
 
-def compile_source(path, name, cflags=_CFLAGS):
+def compile_source(paths, name, cflags=_CFLAGS, *, functions=None, key_files=()):
     """
-    Return the C file `path` compiled to a shared library and loaded, or None.
+    Return hand-written C files compiled to a shared library and loaded, or None.
 
-    The library is cached like `compile_functions`' (keyed by the source text, the compiler
-    and the flags). None when compilation is disabled (``CABLE_BALANCE_PLANNER_JIT=0``),
-    no compiler is found or it fails: the caller then uses its NumPy code.
+    The library is cached like `compile_functions`' (keyed by the sources, the compiler and
+    the flags). None when compilation is disabled (``CABLE_BALANCE_PLANNER_JIT=0``), no
+    compiler is found or it fails: the caller then uses its NumPy code.
+
+    Parameters
+    ----------
+    paths : list of str
+        C files, compiled as one translation unit in this order.
+    name : str
+        Prefix of the library's file name.
+    cflags : tuple of str
+        Optimisation flags (``-shared -fPIC`` are added).
+    functions : callable, optional
+        Returns CasADi functions whose generated code precedes the files (called only
+        when the library is built); the cache is then also keyed by `key_files` (the
+        sources of the expressions) and CasADi's version.
+    key_files : list of str
+        See `functions`.
 
     Returns
     -------
@@ -120,15 +135,19 @@ def compile_source(path, name, cflags=_CFLAGS):
         _LOG.warning('no C compiler found; %s runs in NumPy (slower)', name)
         return None
     cflags = tuple(cflags) + tuple(f for f in _LINK_FLAGS if f not in cflags)
-    with open(path) as stream:
-        source = stream.read()
-    key = hashlib.sha256('\n'.join([source, compiler, *cflags]).encode()).hexdigest()[:16]
+    texts = []
+    for path in [*key_files, *paths]:
+        with open(path) as stream:
+            texts.append(stream.read())
+    key = hashlib.sha256('\n'.join([name, *texts, ca.__version__, compiler, *cflags])
+                         .encode()).hexdigest()[:16]
     library = os.path.join(cache_dir(), f'{name}_{key}.so')
     try:
         if not os.path.exists(library):
-            _build(compiler, source, library, cflags)
+            generated = _source(functions(), name) if functions is not None else ''
+            _build(compiler, generated + '\n'.join(texts[len(key_files):]), library, cflags)
         return ctypes.CDLL(library)
-    except (OSError, subprocess.SubprocessError) as error:
+    except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         _LOG.warning('compiling %s failed (%s); it runs in NumPy (slower)', name,
                      str(error).strip().splitlines()[-1] if str(error).strip() else error)
         return None

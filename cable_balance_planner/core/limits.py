@@ -34,6 +34,7 @@ solution, because the torques of any sampled state come from the same control la
 """
 
 from functools import lru_cache
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -44,8 +45,9 @@ from .codegen import compile_functions
 from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
                        jacobian_rate, pulley_angles, robot_theta,
                        symbolic_robot)
+from .law import compiled_law
 from .model import column
-from .pdas import pdas, solve_batched, working_set_matrix
+from .pdas import pdas, pdas_numpy, solve_batched, working_set_matrix
 from .pmp import CanonicalSystem, N_CORE, split_state
 
 # Stand-ins for a limit that is off (its barrier weight is then zero as well): bounds so far
@@ -164,40 +166,58 @@ def _limit_functions(n):
                              cflags=LIMITS_CFLAGS, names=FUNCTION_NAMES, key_files=files)
 
 
-def _build_limit_functions(n):
+def _limit_expressions(n):
+    """Return the inputs and expressions of the constrained system for n cables (SX)."""
     robot, theta = symbolic_robot(n)
     n_y = N_CORE + n
     y, mc, tau = ca.SX.sym('y', n_y), ca.SX.sym('mc', n), ca.SX.sym('tau', n)
     lam, lim = ca.SX.sym('lam', 4 * n + 2), ca.SX.sym('lim', N_LIM + n)
     X, X_dot, _, psi_2, _ = split_state(y)
     H = augmented_hamiltonian(y, tau, lam, mc, robot, lim)
-    H_tau = ca.gradient(H, tau)
     X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
-    f = ca.vertcat(X_dot, X_ddot, -ca.gradient(H, X), -ca.gradient(H, X_dot),
-                   -ca.gradient(H, mc))
-    J = cable_jacobian(X, robot)
-    L_ddot = jacobian_rate(X, X_dot, robot) @ X_dot + J @ X_ddot
     g = margins(y, tau, mc, robot, lim)
-    args = [y, tau, lam, mc, theta, lim]
     # g and psi_2^T X_ddot are affine in tau: g = A tau + b, d(psi_2^T X_ddot)/dtau = q
     zero = ca.DM.zeros(n)
     A = ca.jacobian(g, tau)
     q = ca.gradient(ca.dot(psi_2, X_ddot), tau)
+    return SimpleNamespace(
+        robot=robot, theta=theta, y=y, mc=mc, tau=tau, lam=lam, lim=lim, H=H, g=g,
+        X_ddot=X_ddot, args=[y, tau, lam, mc, theta, lim],
+        affine=[ca.substitute(q, tau, zero), ca.substitute(A, tau, zero),
+                ca.substitute(g, tau, zero)],
+        f=ca.vertcat(X_dot, X_ddot, -ca.gradient(H, X), -ca.gradient(H, X_dot),
+                     -ca.gradient(H, mc)))
+
+
+def _build_limit_functions(n):
+    e = _limit_expressions(n)
+    X, X_dot, _, _, _ = split_state(e.y)
+    H_tau = ca.gradient(e.H, e.tau)
+    J = cable_jacobian(X, e.robot)
+    L_ddot = jacobian_rate(X, X_dot, e.robot) @ X_dot + J @ e.X_ddot
     functions = [
-        ca.Function('affine', [y, mc, theta, lim],
-                    [ca.substitute(q, tau, zero), ca.substitute(A, tau, zero),
-                     ca.substitute(g, tau, zero)]),
+        ca.Function('affine', [e.y, e.mc, e.theta, e.lim], e.affine),
         # H_tau = 2 tau + q - A^T lam and g at fixed (tau, lam): their state derivatives
-        ca.Function('kkt_jac', args, ca.cse([ca.jacobian(H_tau, y), ca.jacobian(H_tau, mc),
-                                             ca.jacobian(g, y), ca.jacobian(g, mc)])),
-        ca.Function('f', args, [f]),
-        ca.Function('f_jac', args, ca.cse([ca.jacobian(f, y), ca.jacobian(f, tau),
-                                           ca.jacobian(f, lam), ca.jacobian(f, mc)])),
-        ca.Function('trajectory', args,
-                    [X_ddot, tau, cable_lengths(X, robot), J @ X_dot, L_ddot,
-                     pulley_angles(X, robot), cable_tensions(X, X_dot, X_ddot, tau, mc, robot)]),
+        ca.Function('kkt_jac', e.args, ca.cse([ca.jacobian(H_tau, e.y),
+                                               ca.jacobian(H_tau, e.mc),
+                                               ca.jacobian(e.g, e.y), ca.jacobian(e.g, e.mc)])),
+        ca.Function('f', e.args, [e.f]),
+        ca.Function('f_jac', e.args, ca.cse([ca.jacobian(e.f, e.y), ca.jacobian(e.f, e.tau),
+                                             ca.jacobian(e.f, e.lam),
+                                             ca.jacobian(e.f, e.mc)])),
+        ca.Function('trajectory', e.args,
+                    [e.X_ddot, e.tau, cable_lengths(X, e.robot), J @ X_dot, L_ddot,
+                     pulley_angles(X, e.robot),
+                     cable_tensions(X, X_dot, e.X_ddot, e.tau, e.mc, e.robot)]),
     ]
     return functions
+
+
+def _build_law_functions(n):
+    """Return the one-node functions that `law.c` calls: the affine terms and f."""
+    e = _limit_expressions(n)
+    return [ca.Function('cbp_law_affine', [e.y, e.mc, e.theta, e.lim], e.affine),
+            ca.Function('cbp_law_f', e.args, [e.f])]
 
 
 def _relaxed_log(g, delta):
@@ -405,6 +425,9 @@ class ConstrainedSystem:
                              [False, kinds[3]]])
         self._rows = np.flatnonzero(on)
         self._fns = _batched_functions(n)
+        # the exact law and f in one compiled call (None: the NumPy path)
+        self._compiled = (compiled_law(n, _build_law_functions, __file__)
+                          if self.exact and self._rows.size else None)
         self._free = CanonicalSystem(robot)
         self._warm = {}     # number of nodes -> torques, active set of the last call
         self._last = {}     # number of nodes -> y, mc and the law's result of the last call
@@ -433,33 +456,59 @@ class ConstrainedSystem:
             The exact law's active set.
 
         """
+        return self._evaluate(y, mc, False)[0]
+
+    def _evaluate(self, y, mc, with_f):
+        """Return the law (`_law`) and f if `with_f` and it came with the law, else None."""
         m = y.shape[1]
         mc = np.asarray(mc, dtype=float).ravel()
         last = self._last.get(m)
         if last is not None and np.array_equal(last[0], y) and np.array_equal(last[1], mc):
-            return last[2]
-        law = self._solve_law(y, mc)
-        self._last[m] = (np.array(y, dtype=float), mc.copy(), law)
+            return last[2], last[3]
+        law, f = self._solve_law(y, mc, with_f)
+        self._last[m] = (np.array(y, dtype=float), mc.copy(), law, f)
         if len(self._last) > LAW_CACHE:
             del self._last[next(iter(self._last))]      # the oldest (dicts keep order)
-        return law
+        return law, f
 
-    def _solve_law(self, y, mc):
-        """The control law at states y, computed (`_law`)."""
+    def _solve_law(self, y, mc, with_f=False):
+        """
+        Compute the control law at states y (`_law` without its cache) and f or None.
+
+        The exact law in one compiled call when it can (`law.compiled_law`), which also
+        gives f if `with_f`; nodes whose working-set system is singular are solved again by
+        `pdas.pdas_numpy`, and nodes without a KKT point take the barrier law, below.
+        """
         m = y.shape[1]
-        q, A, b = self._affine(y, mc)
         warm = self._warm.get(m)
-        tau, active = -0.5 * q, None
+        f = None
         if self.exact and self._rows.size:
             rows = self._rows
             start = warm[1] if warm is not None else np.zeros((m, rows.size), bool)
-            tau, lam_rows, active, converged = pdas(q, A[:, rows], b[:, rows], start)
+            if self._compiled is not None:
+                q, A, b, tau, lam, active, status, f = self._compiled(
+                    y, mc, self.theta, self.lim, rows, start, with_f)
+                lam_rows = lam[:, rows]
+                singular = np.flatnonzero(status == 2)
+                if singular.size:
+                    f = None
+                    (tau[singular], lam_rows[singular], active[singular],
+                     status[singular]) = pdas_numpy(q[singular], A[singular][:, rows],
+                                                    b[singular][:, rows], start[singular])
+                converged = status == 1
+            else:
+                q, A, b = self._affine(y, mc)
+                tau, lam_rows, active, converged = pdas(q, A[:, rows], b[:, rows], start)
             self._warm[m] = (tau, active)
             if np.all(converged):
                 # the exact law everywhere: no barrier term
                 lam = np.zeros(b.shape)
                 lam[:, rows] = lam_rows
-                return tau, lam, A, np.zeros(b.shape), active
+                return (tau, lam, A, np.zeros(b.shape), active), f
+            f = None        # the barrier law's nodes below change it
+        else:
+            q, A, b = self._affine(y, mc)
+            tau, active = -0.5 * q, None
         W = np.tile(self._w, (m, 1))            # barrier weight of each margin and node
         if self.exact:
             W[:] = 0.0
@@ -481,7 +530,7 @@ class ConstrainedSystem:
         if active is not None:
             lam[:, self._rows] += lam_rows * ~bad[:, None]
         self._warm[m] = (tau, active)
-        return tau, lam, A, D, active
+        return (tau, lam, A, D, active), None
 
     def control_law(self, y, mc):
         """
@@ -505,8 +554,10 @@ class ConstrainedSystem:
 
     def fun(self, y, mc):
         """f(y, mc) with the control law, shape (n_y, m)."""
-        tau, lam, _, _, _ = self._law(y, mc)
-        return self._fns['f'].columns(*self._args(y, tau.T, lam.T, mc))[0]
+        (tau, lam, _, _, _), f = self._evaluate(y, mc, True)
+        if f is None:
+            f = self._fns['f'].columns(*self._args(y, tau.T, lam.T, mc))[0]
+        return f
 
     def fun_jac(self, y, mc):
         """

@@ -23,13 +23,13 @@ from .codegen import compile_source
 # (relative to the torque scale) the multipliers.
 PDAS_ITERATIONS = 30
 PDAS_TOL = 1e-12
-_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'pdas.c')
+SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'pdas.c')
 
 
 @lru_cache(maxsize=None)
 def _library():
     """Return the compiled ``cbp_pdas`` function, or None (then NumPy)."""
-    library = compile_source(_SOURCE, 'cbp_pdas')
+    library = compile_source([SOURCE], 'cbp_pdas')
     if library is None:
         return None
     function = library.cbp_pdas
