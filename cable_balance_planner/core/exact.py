@@ -7,7 +7,10 @@ solve_bvp's collocation is of fourth order only on smooth intervals: an interval
 kink inside halves its residual per mesh refinement, one node at a time. `solve_exact`
 therefore solves twice: at a loose tolerance, which finds the arcs in one or two Newton
 iterations, then, from that solution, on a mesh with graded nodes around each switching
-time found on dense samples (`refine_at_switches`), at the requested tolerance.
+time found on dense samples (`refine_at_switches`), at the requested tolerance. A loose
+solution that passes through states where the limits contradict each other (no torques
+keep them all) is not polished: there the law is the barrier's, f jumps, and the final
+solve would only pile up nodes at the jump.
 """
 
 from dataclasses import replace
@@ -123,6 +126,15 @@ def solve_exact(robot, start, goal, t, y, mc, free, options, deadline, *, balanc
         return solve(t, y, mc, free, options), system
     loose = solve(t, y, mc, free, replace(options, tol=LOOSE_TOL))
     if loose.status != 'success':
+        return loose, system
+    samples = loose.sol.sol(dense_times(loose.sol.x, SEARCH_POINTS))
+    if np.any(system.contradicting(samples, loose.mc)):
+        # f jumps where the law falls back to the barrier: the final solve would refine
+        # the mesh at the jump until max_nodes (seconds); the barrier continuation, whose
+        # law is smooth, takes the task instead
+        loose.status = 'limits'
+        loose.message = ('the loose solution passes through states where no torques keep '
+                         'every limit (the exact law is not continuous there)')
         return loose, system
     mesh = refine_at_switches(system, loose)
     result = solve(mesh, loose.sol.sol(mesh), loose.mc, loose.free, options)

@@ -611,6 +611,17 @@ class ConstrainedSystem:
         active = self._law(y, mc)[4]
         return active if active is not None else np.zeros((y.shape[1], self._rows.size), bool)
 
+    def contradicting(self, y, mc):
+        """
+        States where no torques keep every mixed limit, shape (m,) bool.
+
+        The exact law has no KKT point there and takes the barrier law instead, so its
+        right-hand side jumps where a solution enters such a region. False everywhere for
+        the barrier law.
+        """
+        D, active = self._law(y, mc)[3:]
+        return np.any(D != 0.0, axis=1) if active is not None else np.zeros(y.shape[1], bool)
+
     def torques(self, y, mc):
         """Torques of the control law, shape (n_c, m)."""
         return self.control_law(y, mc)
