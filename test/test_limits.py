@@ -9,8 +9,11 @@ without an active limit are exactly the unconstrained optimum.
 """
 
 import math
+import time
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core.bvp import SolverOptions
+from cable_balance_planner.core.exact import solve_exact
 from cable_balance_planner.core.limits import ConstrainedSystem
 from cable_balance_planner.core.model import RobotModel
 from cable_balance_planner.core.report import to_json_dict
@@ -311,6 +314,35 @@ def test_initial_mesh_larger_than_the_mesh_limit_is_refused():
     with pytest.raises(ValueError, match=r'^initial_nodes \(100000\) must not exceed '
                                          r'max_nodes \(3000\)$'):
         plan(*PATH1, initial_nodes=100000)
+
+
+def test_a_loose_solution_through_contradicting_limits_is_handed_to_the_barrier():
+    """
+    The exact law's loose solve of a task whose limits cannot all hold near the end.
+
+    Balanced, T >= 5 N and |tau| <= 0.7888 N m (95 % of the unconstrained peak), seeded
+    task 9 of test_limits_crosscheck.py: from the unconstrained optimum the loose solution
+    passes through states where no torques keep both limits, where the law is the
+    barrier's and f jumps. `solve_exact` says so ('limits') instead of refining the mesh
+    at the jump (that took seconds to max_nodes); the plan then comes from the barrier
+    continuation, and test_limits_crosscheck.py checks it against the direct method.
+    """
+    start, goal, tf = ((0.0553, -0.1573, 0.3444), (-0.0110, 0.2053, 0.5243), 0.6810)
+    robot = RobotParameters(min_tension=5.0, max_torque=0.7888, min_height=-math.inf)
+    free = plan(start, goal, tf, robot=robot.without_limits(), compare=False,
+                time_budget=BUDGET)
+    mc = np.asarray(free.counterweights)
+    result, system = solve_exact(robot, np.array(start), np.array(goal), free.mesh,
+                                 free.state(free.mesh), mc, np.ones(3, bool),
+                                 SolverOptions(), time.perf_counter() + BUDGET,
+                                 balanced=True, mc_max=robot.counterweight_max,
+                                 max_nodes=3000, weight=1e-3 * free.objective / tf,
+                                 delta=1e-4)
+    assert result.status == 'limits', result.status
+    assert 'no torques keep every limit' in result.message
+    samples = result.sol.sol(np.linspace(0.0, tf, 2001))
+    assert system.contradicting(samples, result.mc).any()
+    assert not system.contradicting(free.state(free.mesh[:3]), mc).any()   # at the start
 
 
 def test_a_failure_lists_the_stages_it_tried_and_how_each_ended():

@@ -81,8 +81,13 @@ def case_table():
     }
     menus = ({'min_tension': 5.0, 'max_torque': ('peak', 0.95)},
              {'min_tension': 0.0, 'max_torque': ('peak', 0.9)})
+    paper_tasks = random_tasks(PAPER, 11, 10, (0.55, 1.5))
+    # its exact law's loose solutions pass through states where no torques keep both
+    # limits (near the end): the barrier continuation answers (`exact.solve_exact`)
+    cases['paper9-balanced-tmin5-torque95'] = (PAPER, paper_tasks[9], 'balanced',
+                                               menus[0])
     for robot, anchors, tasks in (
-            ('paper', PAPER, random_tasks(PAPER, 11, 10, (0.55, 1.5))),
+            ('paper', PAPER, paper_tasks),
             ('four', FOUR, random_tasks(FOUR, 12, 5, (0.55, 1.5)))):
         for k, task in enumerate(tasks):
             for mode in ('fixed', 'balanced'):
