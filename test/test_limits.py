@@ -12,6 +12,7 @@ import math
 import time
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core import codegen
 from cable_balance_planner.core.bvp import SolverOptions
 from cable_balance_planner.core.exact import solve_exact
 from cable_balance_planner.core.limits import ConstrainedSystem
@@ -187,9 +188,10 @@ def test_the_compiled_law_gives_what_the_numpy_path_gives(case):
                                 min_height=0.2)
     else:
         robot, y, mc = binding_states(int(case[-1]), points=15)
-    compiled = ConstrainedSystem(robot, 1e-2, 1e-3, exact=True)
-    if compiled._compiled is None:
+    if not (codegen.jit_enabled() and codegen.c_compiler()):
         pytest.skip('no C compiler (or CABLE_BALANCE_PLANNER_JIT=0): NumPy only')
+    compiled = ConstrainedSystem(robot, 1e-2, 1e-3, exact=True)
+    assert compiled._compiled is not None       # law.c built and loaded
     numpy_path = ConstrainedSystem(robot, 1e-2, 1e-3, exact=True)
     numpy_path._compiled = None
     assert compiled.active_limits(y, mc).any()

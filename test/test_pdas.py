@@ -6,7 +6,7 @@ method (`pdas.c`) must give what the NumPy method gives (same torques, multiplie
 sets and convergence flags), and both must satisfy the KKT conditions of the problem.
 """
 
-from cable_balance_planner.core import pdas
+from cable_balance_planner.core import codegen, pdas
 import numpy as np
 from numpy.testing import assert_allclose, assert_array_equal
 import pytest
@@ -43,8 +43,11 @@ def assert_kkt(q, A, b, tau, lam, active, converged):
 
 @pytest.fixture(autouse=True)
 def compiled_method():
-    if not pdas.compiled():
+    if not (codegen.jit_enabled() and codegen.c_compiler()):
         pytest.skip('no C compiler (or CABLE_BALANCE_PLANNER_JIT=0): NumPy only')
+    # with a compiler the C method must be there (a missing pdas.c in an installed copy
+    # would otherwise only make the law slower)
+    assert pdas.compiled()
 
 
 @pytest.mark.parametrize('n', [3, 4, 6])

@@ -42,6 +42,11 @@ def jit_enabled():
     return os.environ.get('CABLE_BALANCE_PLANNER_JIT', '1') != '0'
 
 
+def c_compiler():
+    """Return the C compiler of the compile cache (``CC``, else ``cc`` or ``gcc``), or None."""
+    return os.environ.get('CC') or shutil.which('cc') or shutil.which('gcc')
+
+
 def compile_functions(functions, name, cflags=_CFLAGS, *, names=None, key_files=None):
     """
     Return `functions` compiled to C, or unchanged when that is not possible.
@@ -71,7 +76,7 @@ def compile_functions(functions, name, cflags=_CFLAGS, *, names=None, key_files=
     build = functions if callable(functions) else (lambda: functions)
     if not jit_enabled():
         return {f.name(): f for f in build()}
-    compiler = os.environ.get('CC') or shutil.which('cc') or shutil.which('gcc')
+    compiler = c_compiler()
     if not compiler:
         _LOG.warning('no C compiler found; evaluating the model in CasADi (slower)')
         return {f.name(): f for f in build()}
@@ -130,7 +135,7 @@ def compile_source(paths, name, cflags=_CFLAGS, *, functions=None, key_files=())
     """
     if not jit_enabled():
         return None
-    compiler = os.environ.get('CC') or shutil.which('cc') or shutil.which('gcc')
+    compiler = c_compiler()
     if not compiler:
         _LOG.warning('no C compiler found; %s runs in NumPy (slower)', name)
         return None
