@@ -33,6 +33,7 @@ log-barrier solution, strictly inside every limit at every instant of the contin
 solution, because the torques of any sampled state come from the same control law.
 """
 
+from collections import OrderedDict
 from functools import lru_cache
 from types import SimpleNamespace
 
@@ -430,7 +431,8 @@ class ConstrainedSystem:
                           if self.exact and self._rows.size else None)
         self._free = CanonicalSystem(robot)
         self._warm = {}     # number of nodes -> torques, active set of the last call
-        self._last = {}     # number of nodes -> y, mc and the law's result of the last call
+        # number of nodes -> y, mc, the law and f of the last call (least recent first)
+        self._last = OrderedDict()
 
     def _args(self, y, tau, lam, mc):
         return y, tau, lam, column(mc), self.theta, self.lim
@@ -467,8 +469,9 @@ class ConstrainedSystem:
             return last[2], last[3]
         law, f = self._solve_law(y, mc, with_f)
         self._last[m] = (np.array(y, dtype=float), mc.copy(), law, f)
+        self._last.move_to_end(m)
         if len(self._last) > LAW_CACHE:
-            del self._last[next(iter(self._last))]      # the oldest (dicts keep order)
+            self._last.popitem(last=False)              # the oldest (atomic: threads)
         return law, f
 
     def _solve_law(self, y, mc, with_f=False):
