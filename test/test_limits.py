@@ -8,6 +8,7 @@ sampling, the sensitivity -mu(tf) is the derivative of re-solved objectives, and
 without an active limit are exactly the unconstrained optimum.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 import math
 import time
 
@@ -202,6 +203,31 @@ def test_the_compiled_law_gives_what_the_numpy_path_gives(case):
     for a, b in [*zip(compiled.fun_jac(y, mc), numpy_path.fun_jac(y, mc)),
                  *zip(compiled.trajectory(y, mc), numpy_path.trajectory(y, mc))]:
         assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
+
+
+def test_one_system_gives_the_same_values_from_eight_threads_at_once():
+    """The law's cache and warm starts are shared: concurrent callers must not mix them."""
+    robot, y, mc = binding_states(3, points=41)
+    system = ConstrainedSystem(robot, 1e-2, 1e-3, exact=True)
+    sizes = list(range(5, 42, 4))               # more sizes than the cache keeps
+    expected = {}
+    for m in sizes:
+        alone = ConstrainedSystem(robot, 1e-2, 1e-3, exact=True)
+        expected[m] = (alone.fun(y[:, :m], mc), alone.fun_jac(y[:, :m], mc)[0])
+
+    def work(k):
+        out = []
+        for r in range(30):
+            m = sizes[(k + r) % len(sizes)]
+            out.append((m, system.fun(y[:, :m], mc), system.fun_jac(y[:, :m], mc)[0]))
+        return out
+
+    with ThreadPoolExecutor(8) as pool:
+        results = list(pool.map(work, range(8)))
+    for out in results:
+        for m, f, df_dy in out:
+            assert_allclose(f, expected[m][0], rtol=1e-10, atol=1e-12)
+            assert_allclose(df_dy, expected[m][1], rtol=1e-10, atol=1e-10)
 
 
 def assert_jacobians_match_finite_differences(system, y, mc):
