@@ -541,10 +541,11 @@ class ConstrainedSystem:
 
         The margins are affine in tau at a given state, g = A tau + b, and so is
         psi_2^T X_ddot, with gradient q: one compiled call gives q, A, b at every node, and
-        a vectorised NumPy method finds the minimiser: damped Newton on
-        tau^T tau + q^T tau + sum w_k phi(g_k) for the barrier law, the primal-dual active
-        set method for the exact law; both start from the result of the last call with as
-        many nodes (solve_bvp evaluates the same nodes again and again at nearby states).
+        the minimiser follows: damped Newton on tau^T tau + q^T tau + sum w_k phi(g_k)
+        for the barrier law (NumPy, vectorised), the primal-dual active-set method for the
+        exact law (`pdas`; with a C compiler the margins, the method and f in one call,
+        `law.compiled_law`); both start from the result of the last call with as many
+        nodes (solve_bvp evaluates the same nodes again and again at nearby states).
         Both problems are strictly convex in tau, so the minimiser is unique and the start
         changes the result only below the tolerance.
         """

@@ -445,6 +445,7 @@ def _failure(result, status, message, tried):
     message = f'{message}; tried: {" -> ".join(tried)}'
     result.success, result.status, result.message = False, status, message
     result.counterweights = None
+    result._dense = None
     return result
 
 
@@ -759,7 +760,8 @@ def _dense_check(result):
 
 
 def _with_check(result, check):
-    """Attach the dense limit check to a result."""
+    """Attach the dense limit check to a result (and drop the dense samples it came from)."""
+    result._dense = None
     result.limit_check = check
     result.limits_feasible = bool(check.feasible)
     result.active_limits = check.active_limits

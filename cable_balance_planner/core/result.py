@@ -199,7 +199,8 @@ class PlanResult:
     mesh: np.ndarray = None
     sol: object = None
     _system: object = field(default=None, repr=False)
-    # the solution at the dense times of its mesh (`planner._result`), for the dense check
+    # the solution at the dense times of its mesh (`planner._result`) until the dense check
+    # has used it (then None: it is the size of 16 trajectories of the mesh)
     _dense: object = field(default=None, repr=False)
 
     def state(self, t):
