@@ -80,20 +80,15 @@ def compile_functions(functions, name, cflags=_CFLAGS, *, names=None, key_files=
     if not compiler:
         _LOG.warning('no C compiler found; evaluating the model in CasADi (slower)')
         return {f.name(): f for f in build()}
-    cflags = tuple(cflags) + tuple(f for f in _LINK_FLAGS if f not in cflags)
+    cflags = _with_link_flags(cflags)
     built, source = None, None
     if key_files:
-        texts = [name]
-        for path in key_files:
-            with open(path) as stream:
-                texts.append(stream.read())
+        texts = [name, *_read(key_files)]
     else:
         built = build()
         source = _source(built, name)
         texts = [source]
-    key = hashlib.sha256('\n'.join([*texts, ca.__version__, compiler, *cflags])
-                         .encode()).hexdigest()[:16]
-    library = os.path.join(cache_dir(), f'{name}_{key}.so')
+    library = _library_path(name, texts, compiler, cflags)
     try:
         if not os.path.exists(library):
             built = built or build()
@@ -101,7 +96,7 @@ def compile_functions(functions, name, cflags=_CFLAGS, *, names=None, key_files=
         return {f: ca.external(f, library) for f in (names or [f.name() for f in built])}
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         _LOG.warning('compiling the model failed (%s); evaluating it in CasADi (slower)',
-                     str(error).strip().splitlines()[-1] if str(error).strip() else error)
+                     _last_line(error))
         return {f.name(): f for f in (built or build())}
 
 
@@ -139,23 +134,45 @@ def compile_source(paths, name, cflags=_CFLAGS, *, functions=None, key_files=())
     if not compiler:
         _LOG.warning('no C compiler found; %s runs in NumPy (slower)', name)
         return None
-    cflags = tuple(cflags) + tuple(f for f in _LINK_FLAGS if f not in cflags)
-    texts = []
-    for path in [*key_files, *paths]:
-        with open(path) as stream:
-            texts.append(stream.read())
-    key = hashlib.sha256('\n'.join([name, *texts, ca.__version__, compiler, *cflags])
-                         .encode()).hexdigest()[:16]
-    library = os.path.join(cache_dir(), f'{name}_{key}.so')
+    cflags = _with_link_flags(cflags)
+    keys, sources = _read(key_files), _read(paths)
+    library = _library_path(name, [name, *keys, *sources], compiler, cflags)
     try:
         if not os.path.exists(library):
             generated = _source(functions(), name) if functions is not None else ''
-            _build(compiler, generated + '\n'.join(texts[len(key_files):]), library, cflags)
+            _build(compiler, generated + '\n'.join(sources), library, cflags)
         return ctypes.CDLL(library)
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         _LOG.warning('compiling %s failed (%s); it runs in NumPy (slower)', name,
-                     str(error).strip().splitlines()[-1] if str(error).strip() else error)
+                     _last_line(error))
         return None
+
+
+def _with_link_flags(cflags):
+    """Return the optimisation flags with ``-shared -fPIC`` added."""
+    return tuple(cflags) + tuple(f for f in _LINK_FLAGS if f not in cflags)
+
+
+def _read(paths):
+    """Return the texts of the files `paths`."""
+    texts = []
+    for path in paths:
+        with open(path) as stream:
+            texts.append(stream.read())
+    return texts
+
+
+def _library_path(name, texts, compiler, cflags):
+    """Return the cached library of `name`, keyed by `texts`, CasADi, compiler and flags."""
+    key = hashlib.sha256('\n'.join([*texts, ca.__version__, compiler, *cflags])
+                         .encode()).hexdigest()[:16]
+    return os.path.join(cache_dir(), f'{name}_{key}.so')
+
+
+def _last_line(error):
+    """Return the last line of an error's text (a compiler's message ends there)."""
+    text = str(error).strip()
+    return text.splitlines()[-1] if text else error
 
 
 def _source(functions, name):

@@ -20,6 +20,7 @@ import numpy as np
 from . import codegen, dynamics
 from .codegen import compile_source
 from .pdas import PDAS_ITERATIONS, PDAS_TOL, SOURCE as PDAS_SOURCE
+from .pmp import N_CORE
 
 LAW_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'law.c')
 
@@ -40,7 +41,7 @@ class CompiledLaw:
     def __init__(self, function, n_cables):
         self._function = function
         self.n = n_cables
-        self.n_y = 12 + n_cables
+        self.n_y = N_CORE + n_cables
         self.k = 4 * n_cables + 2
 
     def __call__(self, y, mc, theta, lim, rows, active, with_f):

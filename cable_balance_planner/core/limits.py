@@ -48,7 +48,7 @@ from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dy
                        symbolic_robot)
 from .law import compiled_law
 from .model import column
-from .pdas import pdas, pdas_numpy, solve_batched, working_set_matrix
+from .pdas import pdas, resolve_singular, solve_batched, working_set_matrix
 from .pmp import CanonicalSystem, N_CORE, split_state
 
 # Stand-ins for a limit that is off (its barrier weight is then zero as well): bounds so far
@@ -492,12 +492,8 @@ class ConstrainedSystem:
                 q, A, b, tau, lam, active, status, f = self._compiled(
                     y, mc, self.theta, self.lim, rows, start, with_f)
                 lam_rows = lam[:, rows]
-                singular = np.flatnonzero(status == 2)
-                if singular.size:
-                    f = None
-                    (tau[singular], lam_rows[singular], active[singular],
-                     status[singular]) = pdas_numpy(q[singular], A[singular][:, rows],
-                                                    b[singular][:, rows], start[singular])
+                if resolve_singular(status, q, A, b, start, tau, lam_rows, active, rows):
+                    f = None        # computed in C at status-1 nodes only
                 converged = status == 1
             else:
                 q, A, b = self._affine(y, mc)

@@ -63,12 +63,24 @@ def pdas(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
     if function(m, k, n, *(v.ctypes.data for v in (q, A, b, out_active, tau, lam, status)),
                 PDAS_ITERATIONS, PDAS_TOL, PDAS_TOL) != 0:
         return pdas_numpy(q, A, b, active)
+    resolve_singular(status, q, A, b, start, tau, lam, out_active)
+    return tau, lam, out_active, status == 1
+
+
+def resolve_singular(status, q, A, b, start, tau, lam, active, rows=slice(None)):
+    """
+    Solve again by `pdas_numpy`, in place, the nodes the C method found singular.
+
+    Nodes of status 2 (a singular working-set system) get the NumPy method's torques,
+    multipliers, active sets and status, from their start sets; `rows` selects the law's
+    rows of A and b (all by default). Returns whether there were any.
+    """
     singular = np.flatnonzero(status == 2)
     if singular.size:
-        tau[singular], lam[singular], out_active[singular], ok = pdas_numpy(
-            q[singular], A[singular], b[singular], start[singular])
-        status[singular] = ok
-    return tau, lam, out_active, status == 1
+        (tau[singular], lam[singular], active[singular],
+         status[singular]) = pdas_numpy(q[singular], A[singular][:, rows],
+                                        b[singular][:, rows], start[singular])
+    return bool(singular.size)
 
 
 def pdas_numpy(q, A, b, active):  # noqa: D417 (q, A, b: the terms of the formula)
