@@ -207,9 +207,9 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import lsq_linear
 
-__all__ = ['DirectSolution', 'solve_direct', 'FastestTime', 'direct_fastest_time', 'model_terms',
-           'inverse_dynamics_residual', 'tensions', 'paper_anchors', 'PAPER_ROBOT',
-           'PAPER_PATHS']
+__all__ = ['DirectSolution', 'solve_direct', 'limits_kept', 'FastestTime', 'direct_fastest_time',
+           'model_terms', 'inverse_dynamics_residual', 'tensions', 'paper_anchors',
+           'PAPER_ROBOT', 'PAPER_PATHS']
 
 PAPER_ROBOT = {'mass': 3.0, 'radius': 0.03, 'inertia': 0.001, 'damping': 0.01, 'gravity': 9.81}
 """Robot parameters of the paper's Table 1 (keyword arguments of :func:`solve_direct`)."""
@@ -1213,7 +1213,7 @@ class FastestTime:
     trials: list
 
 
-def _feasible(sol):
+def limits_kept(sol):
     """Return whether a limited solve converged with a dense violation below 1e-7."""
     return bool(sol.success and max(sol.violation.values()) < 1e-7 and sol.defect < 1e-5)
 
@@ -1270,7 +1270,7 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
         sol = _solve(anchors, params, start, goal, tf, counterweights, mc_lower, mc_upper,
                      n_intervals, ipopt_tol, 'multiple_shooting', None, max_iter,
                      limits=limits, previous=previous)
-        ok = _feasible(sol)
+        ok = limits_kept(sol)
         trials.append((float(tf), ok))
         return sol, ok
 
@@ -1289,7 +1289,7 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
         mt = _solve(anchors, params, start, goal, tf_hi, counterweights, mc_lower, mc_upper,
                     n_intervals, ipopt_tol, 'multiple_shooting', None, max_iter,
                     limits=limits, previous=previous, tf_range=(max(lower, 1e-3), tf_hi))
-        return float(mt.t[-1]) if _feasible(mt) else np.nan
+        return float(mt.t[-1]) if limits_kept(mt) else np.nan
 
     tf_mt = min_time(best, upper)
     if lower + tol < tf_mt + 0.5 * tol < upper:

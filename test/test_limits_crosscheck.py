@@ -240,30 +240,46 @@ def test_the_random_cases_are_many_enough():
     assert len(paper) >= 20 and len(four) >= 10  # 10 and 5 tasks, both modes
 
 
-# (anchors, start, goal, mode, limits, tf_guess): fastest feasible motion times. The direct
-# answers at N = 60 are 0.4828 s (Path 1 with slack-free cables: cable 2 would push on a
-# faster move) and 0.5948 s (Path 2 with 1.5 N m motors); tf_guess, a little above them,
-# only seeds the search (a first feasible time), which brackets the answer on its own.
+# (anchors, start, goal, mode, limits): fastest feasible motion times. The direct
+# bisection (`ref.direct_fastest_time`, tol 1e-3 s, N = 60) gives 0.4825 s (Path 1 with
+# slack-free cables: cable 2 would push on a faster move) and 0.5948 s (Path 2 with
+# 1.5 N m motors; that bisection is test_direct_reference_limits.py's own test). The test
+# brackets the core's answer with the direct method instead of repeating the bisection
+# (two solves instead of six: 50 s less): the direct problem is feasible FASTEST_TOL above
+# it and not FASTEST_TOL below it, which is |tf - tf_direct| < FASTEST_TOL, as feasibility
+# is monotone in tf on these moves.
 FASTEST = {
-    'path1-fixed-tmin0': (PAPER, PATH1[0], PATH1[1], 'fixed', {'min_tension': 0.0}, 0.4845),
+    'path1-fixed-tmin0': (PAPER, PATH1[0], PATH1[1], 'fixed', {'min_tension': 0.0}),
     'path2-fixed-torque': (PAPER, (-0.4, -0.2, 0.55), (0.35, 0.05, 1.2), 'fixed',
-                           {'min_tension': 0.0, 'max_torque': 1.5}, 0.5965),
+                           {'min_tension': 0.0, 'max_torque': 1.5}),
 }
+# IPOPT iterations of the direct solve below the answer: the feasible solves near it take
+# 20-50, so a solve that needs more counts as infeasible (the convention of
+# `ref.direct_fastest_time`); an infeasible one then stops after 100 instead of detecting
+# infeasibility in 200-250 (20 s).
+BELOW_MAX_ITER = 100
+
+
+def direct_feasible(anchors, start, goal, tf, mc, limits, max_iter=200):
+    """Whether the direct method finds a motion in tf that keeps the limits (dense, 1e-7)."""
+    sol = ref.solve_direct(anchors, **robot_kwargs(), start=start, goal=goal, final_time=tf,
+                           counterweights=mc, **{**OFF, **limits}, n_intervals=60, tol=1e-8,
+                           max_iter=max_iter)
+    return ref.limits_kept(sol)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize('name', FASTEST)
-def test_fastest_time_equals_the_direct_bisection(name):
-    anchors, start, goal, mode, limits, tf_guess = FASTEST[name]
+def test_fastest_time_agrees_with_the_direct_method(name):
+    anchors, start, goal, mode, limits = FASTEST[name]
     mc = np.zeros(len(anchors)) if mode == 'fixed' else None
-    direct = ref.direct_fastest_time(anchors, **robot_kwargs(), start=start, goal=goal,
-                                     counterweights=mc, **{**OFF, **limits},
-                                     tf_guess=tf_guess, tol=1e-3)
-    assert direct.success, direct.trials
     robot = core_robot(anchors, limits)
     tf = planner_module.fastest_time(start, goal, mode=mode,
                                      counterweights=None if mc is None else mc, robot=robot)
-    assert abs(tf - direct.time) < FASTEST_TOL, (tf, direct.time, direct.lower)
+    margin = 0.8 * FASTEST_TOL
+    assert direct_feasible(anchors, start, goal, tf + margin, mc, limits), tf
+    assert not direct_feasible(anchors, start, goal, tf - margin, mc, limits,
+                               BELOW_MAX_ITER), tf
     # and the core agrees with itself: feasible just above, infeasible just below
     above = planner_module.plan(start, goal, tf + 2e-3, mode=mode, counterweights=mc,
                                 robot=robot)
@@ -272,4 +288,4 @@ def test_fastest_time_equals_the_direct_bisection(name):
                                 robot=robot)
     assert not below.success
     # an infeasible plan carries the fastest time its own budget found (test_infeasible.py)
-    assert abs(below.fastest_feasible_time - direct.time) < FASTEST_TOL
+    assert abs(below.fastest_feasible_time - tf) < FASTEST_TOL
