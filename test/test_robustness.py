@@ -142,3 +142,49 @@ def test_a_slow_four_cable_balanced_move_is_answered_within_the_objective_floor(
     np.testing.assert_allclose(sample.X_dot[:, [0, -1]], 0.0, atol=1e-6)
     assert np.all(result.counterweights >= 0.0)
     assert np.all(result.counterweights <= robot.counterweight_max)
+
+
+# The paper's Path 1, which the audit found failing balanced at tf = 10, 20 and 30 s and
+# fixed from tf = 15 s. Direct references (direct_reference.solve_direct, mc = 0,
+# T >= 0, z >= 0, tol 1e-9; N = 60 / N = 120): tf = 15 s 6.259138 / 6.259028, tf = 30 s
+# 12.467731 / 12.466390 (N m)^2 s. They take 70-170 s each (RK6 substeps over a long
+# motion), so they are stored here rather than re-run.
+PATH1 = ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3))
+PATH1_FIXED_DIRECT = {15.0: 6.259028, 30.0: 12.466390}
+
+
+@pytest.mark.parametrize('tf', sorted(PATH1_FIXED_DIRECT))
+def test_path_1_converges_slowly_in_fixed_mode_to_the_direct_optimum(tf):
+    result = plan(*PATH1, tf, mode='fixed', compare=False, time_budget=BUDGET)
+    assert result.success and result.limits_feasible, result.message
+    assert result.objective == pytest.approx(PATH1_FIXED_DIRECT[tf], rel=1e-4)
+
+
+@pytest.mark.parametrize('tf', [10.0, 20.0, 30.0])
+def test_path_1_converges_slowly_in_balanced_mode(tf):
+    """Slow enough, Path 1 balances to the objective floor: a real motion with J ~ 0."""
+    from cable_balance_planner.core import planner
+    result = plan(*PATH1, tf, compare=False, time_budget=BUDGET)
+    assert result.success and result.limits_feasible, result.message
+    # found within the floor, or by the fast path and then checked
+    assert result.optimality_check['level'] in ('objective_floor', 'checked')
+    robot = result.robot
+    floor = planner.objective_floor(planner.load_models(robot)[1], np.array(PATH1[0]),
+                                    np.array(PATH1[1]), tf)
+    assert 0.0 <= result.objective <= floor
+    params = (robot.mass, robot.pulley_radius, robot.pulley_inertia, robot.damping,
+              robot.gravity)
+    sample = result.sample(2001)
+    residual = ref.inverse_dynamics_residual(robot.P, *params, result.counterweights,
+                                             sample.X, sample.X_dot, sample.X_ddot,
+                                             sample.tau)
+    assert np.abs(residual).max() < 1e-8
+    T = ref.tensions(robot.P, *params, result.counterweights, sample.X, sample.X_dot,
+                     sample.X_ddot, sample.tau)
+    assert T.min() >= -1e-6
+    np.testing.assert_allclose(sample.X[:, [0, -1]].T, PATH1, atol=1e-9)
+    np.testing.assert_allclose(sample.X_dot[:, [0, -1]], 0.0, atol=1e-9)
+    # J is the integral of the sampled torques squared (trapezoid, 2001 samples)
+    power = np.sum(np.asarray(sample.tau) ** 2, axis=0)
+    J = np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(sample.t))
+    assert J <= 2.0 * floor
