@@ -298,11 +298,13 @@ def test_the_time_limit_stops_the_solve():
 
 
 def test_prepare_builds_what_a_solve_with_limits_needs():
-    direct.prepare(3)
-    before = direct._solver.cache_info()
-    result = solve_coarse(paper_robot(), *DROP)                # limits, least violation
+    # a mesh no other test uses: every solver the solve needs must come from prepare
+    direct.prepare(3, 23)
+    before = direct._build_solver.cache_info()
+    result = solve_coarse(paper_robot(), *DROP, intervals=23)  # limits, least violation
     assert result.status == 'infeasible'
-    assert direct._solver.cache_info().misses == before.misses
+    after = direct._build_solver.cache_info()
+    assert after.misses == before.misses and after.hits > before.hits
 
 
 def test_counterweight_bounds_and_their_sensitivities():

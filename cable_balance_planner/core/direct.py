@@ -376,10 +376,20 @@ class _StopCallback(ca.Callback):
         return [1 if self.reason else 0]
 
 
-@lru_cache(maxsize=32)
 def _solver(key, tol, warm=False):
     """
     IPOPT solver of structure `key` with tolerance `tol`, its callback and a lock.
+
+    Built once per (key, tol, warm) (`_build_solver`); the arguments are normalised first,
+    as the cache tells ``_solver(key, tol)`` from ``_solver(key, tol, False)``.
+    """
+    return _build_solver(key, float(tol), bool(warm))
+
+
+@lru_cache(maxsize=32)
+def _build_solver(key, tol, warm):
+    """
+    Build the IPOPT solver of `_solver`.
 
     `warm`: for a start near a solution (a given guess, a polish), a small fixed barrier
     parameter (monotone, mu_init 1e-4) keeps IPOPT in the start's basin; the adaptive
