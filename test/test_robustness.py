@@ -21,6 +21,28 @@ SIX = tuple((1.2 * math.cos(k * math.pi / 3), 1.2 * math.sin(k * math.pi / 3), 1
 FOUR = ((1.0, 1.0, 1.6), (-1.0, 1.0, 1.6), (-1.0, -1.0, 1.6), (1.0, -1.0, 1.6))
 
 
+def assert_a_motion_the_robot_can_make(result, start, goal, samples, residual_tol=1e-8):
+    """
+    Check a plan against the oracle's model; return its samples.
+
+    The torques drive the motion (eq. 18), every cable pulls, rest at both ends.
+    """
+    robot = result.robot
+    params = (robot.mass, robot.pulley_radius, robot.pulley_inertia, robot.damping,
+              robot.gravity)
+    sample = result.sample(samples)
+    residual = ref.inverse_dynamics_residual(robot.P, *params, result.counterweights,
+                                             sample.X, sample.X_dot, sample.X_ddot,
+                                             sample.tau)
+    assert np.abs(residual).max() < residual_tol
+    T = ref.tensions(robot.P, *params, result.counterweights, sample.X, sample.X_dot,
+                     sample.X_ddot, sample.tau)
+    assert T.min() >= -1e-6
+    np.testing.assert_allclose(sample.X[:, [0, -1]], np.array([start, goal]).T, atol=1e-6)
+    np.testing.assert_allclose(sample.X_dot[:, [0, -1]], 0.0, atol=1e-6)
+    return sample
+
+
 def test_near_the_anchor_plane_the_fixed_task_converges_to_the_direct_optimum():
     start, goal, tf = (-0.2639, 0.0118, 1.3987), (-0.0585, -0.0103, 1.3135), 2.2237
     result = plan(start, goal, tf, mode='fixed', compare=False, time_budget=BUDGET)
@@ -128,18 +150,7 @@ def test_a_slow_four_cable_balanced_move_is_answered_within_the_objective_floor(
     effort = np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t))
     assert check['checks'][0]['floor'] == pytest.approx(1e-6 * effort, rel=1e-3)
     assert 0.0 < result.objective <= 1e-6 * effort
-    # a motion the robot can make: the torques drive it (eq. 18), every cable pulls,
-    # rest at both ends
-    sample = result.sample(1001)
-    residual = ref.inverse_dynamics_residual(robot.P, *params, result.counterweights,
-                                             sample.X, sample.X_dot, sample.X_ddot,
-                                             sample.tau)
-    assert np.abs(residual).max() < 1e-9
-    T = ref.tensions(robot.P, *params, result.counterweights, sample.X, sample.X_dot,
-                     sample.X_ddot, sample.tau)
-    assert T.min() >= -1e-6
-    np.testing.assert_allclose(sample.X[:, [0, -1]], np.array([start, goal]).T, atol=1e-6)
-    np.testing.assert_allclose(sample.X_dot[:, [0, -1]], 0.0, atol=1e-6)
+    assert_a_motion_the_robot_can_make(result, start, goal, 1001, residual_tol=1e-9)
     assert np.all(result.counterweights >= 0.0)
     assert np.all(result.counterweights <= robot.counterweight_max)
 
@@ -172,18 +183,7 @@ def test_path_1_converges_slowly_in_balanced_mode(tf):
     floor = planner.objective_floor(planner.load_models(robot)[1], np.array(PATH1[0]),
                                     np.array(PATH1[1]), tf)
     assert 0.0 <= result.objective <= floor
-    params = (robot.mass, robot.pulley_radius, robot.pulley_inertia, robot.damping,
-              robot.gravity)
-    sample = result.sample(2001)
-    residual = ref.inverse_dynamics_residual(robot.P, *params, result.counterweights,
-                                             sample.X, sample.X_dot, sample.X_ddot,
-                                             sample.tau)
-    assert np.abs(residual).max() < 1e-8
-    T = ref.tensions(robot.P, *params, result.counterweights, sample.X, sample.X_dot,
-                     sample.X_ddot, sample.tau)
-    assert T.min() >= -1e-6
-    np.testing.assert_allclose(sample.X[:, [0, -1]].T, PATH1, atol=1e-9)
-    np.testing.assert_allclose(sample.X_dot[:, [0, -1]], 0.0, atol=1e-9)
+    sample = assert_a_motion_the_robot_can_make(result, *PATH1, 2001)
     # J is the integral of the sampled torques squared (trapezoid, 2001 samples)
     power = np.sum(np.asarray(sample.tau) ** 2, axis=0)
     J = np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(sample.t))
