@@ -188,3 +188,76 @@ def test_path_1_converges_slowly_in_balanced_mode(tf):
     power = np.sum(np.asarray(sample.tau) ** 2, axis=0)
     J = np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(sample.t))
     assert J <= 2.0 * floor
+
+
+def globalised_from_coarse(robot, start, goal, tf):
+    """Run the globalisation of a balanced task from its coarse solve; return it all."""
+    from cable_balance_planner.core import planner
+    system, model = planner.load_models(robot)
+    options = planner.make_options({'time_budget': BUDGET})
+    deadline = planner.time.perf_counter() + BUDGET
+    start, goal = np.array(start), np.array(goal)
+    coarse, deadline = planner._coarse_solve(robot, start, goal, tf, None, deadline)
+    assert coarse.success, coarse.message
+    tried = []
+    result = planner._globalised(system, model, start, goal, tf, 'balanced', None, options,
+                                 deadline, coarse=coarse, tried=tried)
+    return result, tried, options
+
+
+def test_a_six_cable_balanced_move_is_a_kkt_point_with_three_masses_freed():
+    """
+    Hexagon robot, tf 3.27 s, balanced, default limits: a task the bench's set failed on.
+
+    The fixed-mode optimum at the coarse masses is not balanced (J = 3.84e-5, above the
+    objective floor of 3.9e-6), and with all six masses free the balanced BVP is nearly
+    singular (it takes 14 s). With the three of steepest dJ/dmc freed it converges at
+    once, and there the three held ones have dJ/dmc = 0 as well: a KKT point of the whole
+    balanced problem, J = 3.7992e-5. It is a local minimum: the direct oracle
+    (direct_reference.solve_direct, T >= 0, z >= 0, balanced) finds the same one at N = 60
+    (3.79855e-5, 22 s) and another, 4 % lower, at N = 120 (3.6348e-5 at quite different
+    masses, 26 s): the masses that balance six cables form a family with several minima.
+    """
+    robot = RobotParameters(anchors=SIX)
+    start, goal, tf = (0.2704, 0.0272, 1.3137), (0.27, 0.2786, 0.9954), 3.2727
+    result, tried, options = globalised_from_coarse(robot, start, goal, tf)
+    assert result is not None and result.success and result.limits_feasible, tried
+    assert not any(stage.startswith('balanced mode from the coarse') for stage in tried)
+    fixed_J = float(tried[-1].split('J = ')[1].rstrip(')'))
+    assert result.objective < fixed_J
+    mc = result.counterweights
+    assert np.all((mc > 0.0) & (mc < robot.counterweight_max))
+    assert np.all(np.abs(result.dJ_dmc) <= options.kkt_tol)
+    assert result.active_bounds == []
+    assert_a_motion_the_robot_can_make(result, start, goal, 1001)
+    # the fixed-mode optimum at the returned masses is the same: J is stationary in mc
+    fixed = plan(start, goal, tf, mode='fixed', counterweights=mc, robot=robot,
+                 compare=False, time_budget=BUDGET)
+    assert fixed.success and fixed.objective >= result.objective * (1 - 1e-5)
+
+
+def test_three_masses_freed_without_a_kkt_point_are_not_the_answer():
+    """Hexagon, tf 4.28 s: the held masses keep a gradient, so the stage passes it on."""
+    from cable_balance_planner.core import planner
+    robot = RobotParameters(anchors=SIX)
+    start, goal, tf = (-0.3201, 0.1231, 0.8193), (0.1109, 0.2425, 1.4909), 4.284
+    system, model = planner.load_models(robot)
+    options = planner.make_options({'time_budget': BUDGET})
+    deadline = planner.time.perf_counter() + BUDGET
+    start, goal = np.array(start), np.array(goal)
+    coarse, deadline = planner._coarse_solve(robot, start, goal, tf, None, deadline)
+    guess = planner.coarse_guess(coarse, robot, balanced=True)
+    fixed = planner._from_coarse(
+        system, model, start, goal, tf, 'fixed', guess.mc,
+        planner.SimpleNamespace(sol=guess.sol, mc=guess.mc, free=np.zeros(6, bool)),
+        options, deadline, coarse)
+    assert fixed is not None and fixed.success
+    assert planner._release_block(fixed, system, model, options, deadline) is None
+    # what it declined: the three steepest masses freed converge, the others keep
+    # |dJ/dmc| above the KKT tolerance, and J is above the objective floor
+    free = np.zeros(6, bool)
+    free[np.argsort(-np.abs(fixed.dJ_dmc))[:3]] = True
+    block = planner._rebalance(fixed, system, model, options, deadline, free)
+    assert block is not None and block.success
+    assert np.max(np.abs(block.dJ_dmc[~free])) > options.kkt_tol
+    assert block.objective > planner.objective_floor(model, start, goal, tf)

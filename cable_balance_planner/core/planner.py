@@ -43,6 +43,9 @@ BARRIER_SHARE = 0.5
 # coarse masses may use before the balanced solve from the coarse solution itself gets
 # the rest (`_globalised`).
 REBALANCE_SHARE = 0.5
+# With more than three cables, the masses freed from that fixed-mode solution: as many as
+# the end effector has degrees of freedom (`_release_block`).
+BLOCK_SIZE = 3
 # Minimality checks (`check_optimality`) run for more than three cables or slower motions
 # (s), where the extremals found from the minimum-jerk guess are known not to be minima.
 HARD_MOTION_TIME = 2.0
@@ -342,11 +345,17 @@ def _better(current, candidate):
     return current
 
 
-def _rebalance(fixed, system, model, options, deadline):
-    """Restart the balanced solve from a fixed-mode solution (its masses free)."""
+def _rebalance(fixed, system, model, options, deadline, free=None):
+    """
+    Restart the balanced solve from a fixed-mode solution (its masses free).
+
+    `free`: the masses to free (default: all that are not at a bound); the others stay at
+    their values.
+    """
     robot = model.robot
     mc = np.array(fixed.counterweights)
-    free = (mc > 0.0) & (mc < robot.counterweight_max)
+    if free is None:
+        free = (mc > 0.0) & (mc < robot.counterweight_max)
     if fixed.constrained:
         guess = SimpleNamespace(sol=SimpleNamespace(x=fixed.mesh, y=fixed.sol(fixed.mesh)),
                                 mc=mc, free=free)
@@ -362,6 +371,45 @@ def _rebalance(fixed, system, model, options, deadline):
         return None
     check = _dense_check(result)
     return _with_check(result, check) if check.feasible else None
+
+
+def _release_block(fixed, system, model, options, deadline):
+    """
+    Free the `BLOCK_SIZE` masses of steepest dJ/dmc from a fixed-mode solution (n > 3).
+
+    With more than three cables the masses that balance the motion form a family (of
+    dimension about n - 3) along which J is nearly flat: with all of them free the balanced
+    BVP is nearly singular and diverges in its final solve. With the others held it stays
+    regular, and where J is flat along the family the held masses' sensitivities vanish
+    too: the answer is then a KKT point of the whole balanced problem, and returned only
+    if it is (every held mass: |dJ/dmc_i| <= kkt_tol, or the sign condition at its bound,
+    as in `bvp.active_set`), or if its J is within the objective floor.
+
+    Returns
+    -------
+    PlanResult or None
+
+    """
+    robot = model.robot
+    mc, g = np.array(fixed.counterweights), np.asarray(fixed.dJ_dmc)
+    # a mass at a bound whose gradient points outwards stays there
+    held = ((mc <= 0.0) & (g >= 0.0)) | ((mc >= robot.counterweight_max) & (g <= 0.0))
+    free = np.zeros(mc.size, bool)
+    free[np.argsort(-np.where(held, -1.0, np.abs(g)))[:BLOCK_SIZE]] = True
+    result = _rebalance(fixed, system, model, options, deadline, free & ~held)
+    if result is None:
+        return None
+    mc, g = np.asarray(result.counterweights), np.asarray(result.dJ_dmc)
+    low, high = mc <= 0.0, mc >= robot.counterweight_max
+    kkt = np.where(low, g >= -options.kkt_tol,
+                   np.where(high, g <= options.kkt_tol, np.abs(g) <= options.kkt_tol))
+    floor = objective_floor(model, result.start, result.goal, result.final_time)
+    if result.objective <= floor:
+        return _at_floor(result, floor)
+    if not kkt.all():
+        return None
+    result.active_bounds = [int(i) for i in np.flatnonzero(low | high)]
+    return result
 
 
 def solve_extremal(system, model, start, goal, final_time, mode, mc, options, deadline, *,
@@ -526,6 +574,15 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
                 balanced.coarse_solution = coarse
                 return balanced
             note(f'masses released from it ({outcome()})')
+        elif fixed is not None:
+            share = time.perf_counter() + REBALANCE_SHARE * (deadline - time.perf_counter())
+            balanced = _release_block(fixed, system, model, options, share)
+            if balanced is not None:
+                balanced.coarse_solution = coarse
+                return balanced
+            note(f'{BLOCK_SIZE} masses released from it (no KKT point)'
+                 if time.perf_counter() < share else
+                 f'{BLOCK_SIZE} masses released from it (time_budget)')
     result = _from_coarse(system, model, start, goal, final_time, mode, mc, guess, options,
                           deadline, coarse)
     if result is None:
