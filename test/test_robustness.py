@@ -252,7 +252,8 @@ def test_three_masses_freed_without_a_kkt_point_are_not_the_answer():
         planner.SimpleNamespace(sol=guess.sol, mc=guess.mc, free=np.zeros(6, bool)),
         options, deadline, coarse)
     assert fixed is not None and fixed.success
-    assert planner._release_block(fixed, system, model, options, deadline) is None
+    answer, how = planner._release_block(fixed, system, model, options, deadline)
+    assert answer is None and how == 'no KKT point'
     # what it declined: the three steepest masses freed converge, the others keep
     # |dJ/dmc| above the KKT tolerance, and J is above the objective floor
     free = np.zeros(6, bool)

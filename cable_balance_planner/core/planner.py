@@ -388,6 +388,9 @@ def _release_block(fixed, system, model, options, deadline):
     Returns
     -------
     PlanResult or None
+        The answer, or None.
+    str
+        How the stage ended: 'success', 'failed', 'time_budget' or 'no KKT point'.
 
     """
     robot = model.robot
@@ -398,18 +401,18 @@ def _release_block(fixed, system, model, options, deadline):
     free[np.argsort(-np.where(held, -1.0, np.abs(g)))[:BLOCK_SIZE]] = True
     result = _rebalance(fixed, system, model, options, deadline, free & ~held)
     if result is None:
-        return None
+        return None, 'time_budget' if time.perf_counter() >= deadline else 'failed'
     mc, g = np.asarray(result.counterweights), np.asarray(result.dJ_dmc)
     low, high = mc <= 0.0, mc >= robot.counterweight_max
     kkt = np.where(low, g >= -options.kkt_tol,
                    np.where(high, g <= options.kkt_tol, np.abs(g) <= options.kkt_tol))
     floor = objective_floor(model, result.start, result.goal, result.final_time)
     if result.objective <= floor:
-        return _at_floor(result, floor)
+        return _at_floor(result, floor), 'success'
     if not kkt.all():
-        return None
+        return None, 'no KKT point'
     result.active_bounds = [int(i) for i in np.flatnonzero(low | high)]
-    return result
+    return result, 'success'
 
 
 def solve_extremal(system, model, start, goal, final_time, mode, mc, options, deadline, *,
@@ -576,13 +579,11 @@ def _globalised(system, model, start, goal, final_time, mode, mc, options, deadl
             note(f'masses released from it ({outcome()})')
         elif fixed is not None:
             share = time.perf_counter() + REBALANCE_SHARE * (deadline - time.perf_counter())
-            balanced = _release_block(fixed, system, model, options, share)
+            balanced, how = _release_block(fixed, system, model, options, share)
             if balanced is not None:
                 balanced.coarse_solution = coarse
                 return balanced
-            note(f'{BLOCK_SIZE} masses released from it (no KKT point)'
-                 if time.perf_counter() < share else
-                 f'{BLOCK_SIZE} masses released from it (time_budget)')
+            note(f'{BLOCK_SIZE} masses released from it ({how})')
     result = _from_coarse(system, model, start, goal, final_time, mode, mc, guess, options,
                           deadline, coarse)
     if result is None:
