@@ -8,8 +8,10 @@ robot J(mc) has two minima for a slow move (0.0583 and 0.0758).
 """
 
 import math
+from types import SimpleNamespace
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core import planner
 import direct_reference as ref
 import numpy as np
 import pytest
@@ -41,6 +43,27 @@ def assert_a_motion_the_robot_can_make(result, start, goal, samples, residual_to
     np.testing.assert_allclose(sample.X[:, [0, -1]], np.array([start, goal]).T, atol=1e-6)
     np.testing.assert_allclose(sample.X_dot[:, [0, -1]], 0.0, atol=1e-6)
     return sample
+
+
+def coarse_stage(robot, start, goal, tf):
+    """Solve a balanced task coarsely as the planner does; return what its stages take."""
+    system, model = planner.load_models(robot)
+    options = planner.make_options({'time_budget': BUDGET})
+    start, goal = np.array(start), np.array(goal)
+    coarse, deadline = planner._coarse_solve(robot, start, goal, tf, None,
+                                             planner.time.perf_counter() + BUDGET)
+    assert coarse.success, coarse.message
+    return SimpleNamespace(system=system, model=model, options=options, deadline=deadline,
+                           start=start, goal=goal, tf=tf, coarse=coarse)
+
+
+def globalised_from_coarse(robot, start, goal, tf):
+    """Run the globalisation of a balanced task from its coarse solve; return it all."""
+    stage, tried = coarse_stage(robot, start, goal, tf), []
+    result = planner._globalised(stage.system, stage.model, stage.start, stage.goal, tf,
+                                 'balanced', None, stage.options, stage.deadline,
+                                 coarse=stage.coarse, tried=tried)
+    return result, tried, stage
 
 
 def test_near_the_anchor_plane_the_fixed_task_converges_to_the_direct_optimum():
@@ -94,19 +117,12 @@ def test_a_slow_balanced_move_converges_through_the_fixed_mode_stage():
     method with N = 200 and its multi-start finds 0.089578 on this task, the indirect
     answer 0.089577: benchmarks/bench_robustness.py --paper 60.)
     """
-    from cable_balance_planner.core import planner
     start, goal, tf = (0.1877, -0.0979, 0.5931), (0.2294, -0.4108, 1.4448), 10.6154
     robot = RobotParameters()
-    system, model = planner.load_models(robot)
-    options = planner.make_options({'time_budget': BUDGET})
-    deadline = planner.time.perf_counter() + BUDGET
-    coarse, deadline = planner._coarse_solve(robot, np.array(start), np.array(goal), tf, None,
-                                             deadline)
-    assert coarse.success, coarse.message
-    result = planner._globalised(system, model, np.array(start), np.array(goal), tf,
-                                 'balanced', None, options, deadline, coarse=coarse)
+    result, _, stage = globalised_from_coarse(robot, start, goal, tf)
+    options = stage.options
     assert result is not None and result.success and result.limits_feasible
-    assert result.objective < coarse.objective
+    assert result.objective < stage.coarse.objective
     free = (result.counterweights > 0.0) & (result.counterweights < robot.counterweight_max)
     assert free.any()
     assert np.all(np.abs(result.dJ_dmc[free]) <= options.kkt_tol)
@@ -174,7 +190,6 @@ def test_path_1_converges_slowly_in_fixed_mode_to_the_direct_optimum(tf):
 @pytest.mark.parametrize('tf', [10.0, 20.0, 30.0])
 def test_path_1_converges_slowly_in_balanced_mode(tf):
     """Slow enough, Path 1 balances to the objective floor: a real motion with J ~ 0."""
-    from cable_balance_planner.core import planner
     result = plan(*PATH1, tf, compare=False, time_budget=BUDGET)
     assert result.success and result.limits_feasible, result.message
     # found within the floor, or by the fast path and then checked
@@ -188,21 +203,6 @@ def test_path_1_converges_slowly_in_balanced_mode(tf):
     power = np.sum(np.asarray(sample.tau) ** 2, axis=0)
     J = np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(sample.t))
     assert J <= 2.0 * floor
-
-
-def globalised_from_coarse(robot, start, goal, tf):
-    """Run the globalisation of a balanced task from its coarse solve; return it all."""
-    from cable_balance_planner.core import planner
-    system, model = planner.load_models(robot)
-    options = planner.make_options({'time_budget': BUDGET})
-    deadline = planner.time.perf_counter() + BUDGET
-    start, goal = np.array(start), np.array(goal)
-    coarse, deadline = planner._coarse_solve(robot, start, goal, tf, None, deadline)
-    assert coarse.success, coarse.message
-    tried = []
-    result = planner._globalised(system, model, start, goal, tf, 'balanced', None, options,
-                                 deadline, coarse=coarse, tried=tried)
-    return result, tried, options
 
 
 def test_a_six_cable_balanced_move_is_a_kkt_point_with_three_masses_freed():
@@ -220,7 +220,8 @@ def test_a_six_cable_balanced_move_is_a_kkt_point_with_three_masses_freed():
     """
     robot = RobotParameters(anchors=SIX)
     start, goal, tf = (0.2704, 0.0272, 1.3137), (0.27, 0.2786, 0.9954), 3.2727
-    result, tried, options = globalised_from_coarse(robot, start, goal, tf)
+    result, tried, stage = globalised_from_coarse(robot, start, goal, tf)
+    options = stage.options
     assert result is not None and result.success and result.limits_feasible, tried
     assert not any(stage.startswith('balanced mode from the coarse') for stage in tried)
     fixed_J = float(tried[-1].split('J = ')[1].rstrip(')'))
@@ -238,19 +239,15 @@ def test_a_six_cable_balanced_move_is_a_kkt_point_with_three_masses_freed():
 
 def test_three_masses_freed_without_a_kkt_point_are_not_the_answer():
     """Hexagon, tf 4.28 s: the held masses keep a gradient, so the stage passes it on."""
-    from cable_balance_planner.core import planner
     robot = RobotParameters(anchors=SIX)
-    start, goal, tf = (-0.3201, 0.1231, 0.8193), (0.1109, 0.2425, 1.4909), 4.284
-    system, model = planner.load_models(robot)
-    options = planner.make_options({'time_budget': BUDGET})
-    deadline = planner.time.perf_counter() + BUDGET
-    start, goal = np.array(start), np.array(goal)
-    coarse, deadline = planner._coarse_solve(robot, start, goal, tf, None, deadline)
-    guess = planner.coarse_guess(coarse, robot, balanced=True)
+    stage = coarse_stage(robot, (-0.3201, 0.1231, 0.8193), (0.1109, 0.2425, 1.4909), 4.284)
+    system, model, options, deadline = stage.system, stage.model, stage.options, stage.deadline
+    start, goal, tf = stage.start, stage.goal, stage.tf
+    guess = planner.coarse_guess(stage.coarse, robot, balanced=True)
     fixed = planner._from_coarse(
         system, model, start, goal, tf, 'fixed', guess.mc,
-        planner.SimpleNamespace(sol=guess.sol, mc=guess.mc, free=np.zeros(6, bool)),
-        options, deadline, coarse)
+        SimpleNamespace(sol=guess.sol, mc=guess.mc, free=np.zeros(6, bool)),
+        options, deadline, stage.coarse)
     assert fixed is not None and fixed.success
     answer, how = planner._release_block(fixed, system, model, options, deadline)
     assert answer is None and how == 'no KKT point'

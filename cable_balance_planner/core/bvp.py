@@ -243,6 +243,23 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
     return BVPSolution(status, sol.message, sol, mc_out, free, sol.niter, sol.x.size)
 
 
+def mass_kkt(mc, dJ_dmc, mc_max, tol):
+    """
+    Whether each counterweight satisfies the KKT conditions of 0 <= mc_i <= mc_max.
+
+    At the lower bound J must not decrease inwards (dJ/dmc_i >= -tol), at the upper bound
+    dJ/dmc_i <= tol, between them |dJ/dmc_i| <= tol (eq. 36: dJ/dmc = -mu(tf)).
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+
+    """
+    low, high = mc <= 0.0, mc >= mc_max
+    return (~(low & (dJ_dmc < -tol)) & ~(high & (dJ_dmc > tol))
+            & (low | high | (np.abs(dJ_dmc) <= tol)))
+
+
 def active_set(system, start, goal, t, y, mc, free, options, deadline, *, balanced,
                mc_max=np.inf, max_nodes=None):
     """
@@ -275,8 +292,8 @@ def active_set(system, start, goal, t, y, mc, free, options, deadline, *, balanc
             free = free & ~low & ~high
             continue
         dJ_dmc = -y[N_CORE:, -1]
-        wrong = ~free & (((mc <= 0.0) & (dJ_dmc < -options.kkt_tol))
-                         | ((mc >= mc_max) & (dJ_dmc > options.kkt_tol)))
+        at_bound = (mc <= 0.0) | (mc >= mc_max)
+        wrong = ~free & at_bound & ~mass_kkt(mc, dJ_dmc, mc_max, options.kkt_tol)
         if not wrong.any():
             return result
         free[np.argmax(np.where(wrong, np.abs(dJ_dmc), -1.0))] = True

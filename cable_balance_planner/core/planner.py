@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .bvp import active_set, budget_message, SolverOptions
+from .bvp import active_set, budget_message, mass_kkt, SolverOptions
 from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                            solve_with_limits)
 from .direct import fastest_coarse_time, prepare, solve_coarse
@@ -382,8 +382,7 @@ def _release_block(fixed, system, model, options, deadline):
     BVP is nearly singular and diverges in its final solve. With the others held it stays
     regular, and where J is flat along the family the held masses' sensitivities vanish
     too: the answer is then a KKT point of the whole balanced problem, and returned only
-    if it is (every held mass: |dJ/dmc_i| <= kkt_tol, or the sign condition at its bound,
-    as in `bvp.active_set`), or if its J is within the objective floor.
+    if it is (`bvp.mass_kkt` for every mass), or if its J is within the objective floor.
 
     Returns
     -------
@@ -393,25 +392,22 @@ def _release_block(fixed, system, model, options, deadline):
         How the stage ended: 'success', 'failed', 'time_budget' or 'no KKT point'.
 
     """
-    robot = model.robot
+    mc_max = model.robot.counterweight_max
     mc, g = np.array(fixed.counterweights), np.asarray(fixed.dJ_dmc)
     # a mass at a bound whose gradient points outwards stays there
-    held = ((mc <= 0.0) & (g >= 0.0)) | ((mc >= robot.counterweight_max) & (g <= 0.0))
+    held = ((mc <= 0.0) | (mc >= mc_max)) & mass_kkt(mc, g, mc_max, 0.0)
     free = np.zeros(mc.size, bool)
     free[np.argsort(-np.where(held, -1.0, np.abs(g)))[:BLOCK_SIZE]] = True
     result = _rebalance(fixed, system, model, options, deadline, free & ~held)
     if result is None:
         return None, 'time_budget' if time.perf_counter() >= deadline else 'failed'
     mc, g = np.asarray(result.counterweights), np.asarray(result.dJ_dmc)
-    low, high = mc <= 0.0, mc >= robot.counterweight_max
-    kkt = np.where(low, g >= -options.kkt_tol,
-                   np.where(high, g <= options.kkt_tol, np.abs(g) <= options.kkt_tol))
     floor = objective_floor(model, result.start, result.goal, result.final_time)
     if result.objective <= floor:
         return _at_floor(result, floor), 'success'
-    if not kkt.all():
+    if not mass_kkt(mc, g, mc_max, options.kkt_tol).all():
         return None, 'no KKT point'
-    result.active_bounds = [int(i) for i in np.flatnonzero(low | high)]
+    result.active_bounds = [int(i) for i in np.flatnonzero((mc <= 0.0) | (mc >= mc_max))]
     return result, 'success'
 
 
@@ -598,10 +594,11 @@ def objective_floor(model, start, goal, final_time):
 
 def _at_floor(fixed, floor):
     """
-    Turn a fixed-mode plan whose J is within the objective floor into the balanced answer.
+    Turn a plan whose J is within the objective floor into the balanced answer.
 
-    J >= 0 for every plan, so no masses give a J lower by more than `floor`: the masses
-    are optimal to that tolerance (their gradient dJ/dmc = -mu(tf) stays in the result).
+    The plan is at given masses: fixed mode, or balanced with some of them held. J >= 0
+    for every plan, so no masses give a J lower by more than `floor`: the masses are
+    optimal to that tolerance (their gradient dJ/dmc = -mu(tf) stays in the result).
     """
     robot = fixed.robot
     mc = np.asarray(fixed.counterweights)
