@@ -17,10 +17,24 @@ seeded random tasks on the paper robot and on a four-cable robot, both modes; ea
 that its limit is active (the unconstrained oracle violates it). `fastest_time` is checked
 against the direct method's bisection on two tasks.
 
+The oracle's answers of the 30 seeded random cases are stored in
+`limits_crosscheck_reference.json` (the oracle takes 2-9 s per case, 150 s of the suite; the
+core 0.03-1 s): the limit values, the unconstrained optimum's objective and the limits it
+breaks, and the constrained objective, refined as `oracle_reference` does. They are
+written by ``python test/test_limits_crosscheck.py --write-reference`` (with the venv's
+Python, from the repository root; it re-solves every stored case). The named cases (Path 1,
+the floor, four-cable Path 1, paper9 with both limits) ask the oracle live, and
+`test_the_stored_answers_are_the_oracles` re-solves two stored cases to show the table is
+what the oracle gives.
+
 Every test is skipped until the core exposes `cable_balance_planner.fastest_time`.
 """
 
+import argparse
+import json
 import math
+import os
+import re
 
 import cable_balance_planner as planner_module
 import direct_reference as ref
@@ -96,6 +110,10 @@ def case_table():
 
 
 CASES = case_table()
+REFERENCE_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                              'limits_crosscheck_reference.json')
+# the seeded random cases, whose oracle answers are stored
+STORED = tuple(name for name in CASES if re.fullmatch(r'(paper|four)\d+-(fixed|balanced)', name))
 
 
 def robot_kwargs():
@@ -132,11 +150,75 @@ def violates(sol, limits):
     return broken
 
 
+def core_plan(name, limits):
+    """Plan case `name` with the core under `limits` (resolved values)."""
+    anchors, (start, goal, tf), mode, _ = CASES[name]
+    # a generous budget: these tests check accuracy (benchmarks/bench_limits.py: speed)
+    return planner_module.plan(start, goal, tf, mode=mode, robot=core_robot(anchors, limits),
+                               compare=False, time_budget=30.0)
+
+
+def oracle_limits(name):
+    """Return case `name`'s limit values and its unconstrained oracle solution."""
+    anchors, task, mode, spec = CASES[name]
+    free = oracle(anchors, task, mode, {})
+    assert free.success, free.message
+    limits = {}
+    for key, value in spec.items():
+        if isinstance(value, tuple):  # a fraction of the unconstrained peak torque
+            value = value[1] * float(np.abs(free.dense['tau']).max())
+        limits[key] = value
+    return limits, free
+
+
+def oracle_reference(name, result=None, unconstrained=None):
+    """
+    Return the oracle's answer of case `name`: what the tests compare the core with.
+
+    Keys: ``limits`` (values), ``free_objective`` and ``free_breaks`` (the unconstrained
+    optimum and the limits it breaks), ``objective_60`` (the constrained oracle at
+    N = 60) and ``objective``: the lowest feasible oracle objective, with, where the core's
+    plan `result` is lower by more than half the tolerance, the oracle restarted from the
+    core's masses (balanced: another basin) and refined to N = 120 and 240 (its excess at
+    N = 60 reaches 1.5e-4 on strongly constrained tasks, module docstring of
+    direct_reference.py); each is a feasible motion, so an upper bound of the optimum.
+    `unconstrained`: what `oracle_limits` returned, if it was called already.
+    """
+    anchors, task, mode, _ = CASES[name]
+    limits, free = unconstrained or oracle_limits(name)
+    constrained = oracle(anchors, task, mode, limits)
+    assert constrained.success, constrained.message
+    J_dir = constrained.objective
+    if result is not None and result.success:
+        masses = ({'initial_counterweights': result.counterweights} if mode == 'balanced'
+                  else {})
+        if mode == 'balanced' and result.objective < J_dir * (1.0 - RTOL):
+            again = oracle(anchors, task, mode, limits, **masses)
+            if again.success and max(again.violation.values()) <= 1e-6:
+                J_dir = min(J_dir, again.objective)
+        for n_intervals in (120, 240):
+            if result.objective >= J_dir * (1.0 - 0.5 * RTOL):
+                break
+            finer = oracle(anchors, task, mode, limits, n_intervals=n_intervals, **masses)
+            if finer.success and max(finer.violation.values()) <= 1e-6:
+                J_dir = min(J_dir, finer.objective)
+    return {'limits': limits, 'free_objective': float(free.objective),
+            'free_breaks': violates(free, limits),
+            'objective_60': float(constrained.objective), 'objective': float(J_dir)}
+
+
+def stored_reference():
+    """Return the stored oracle answers: case name -> `oracle_reference` dict."""
+    with open(REFERENCE_FILE) as f:
+        return json.load(f)['cases']
+
+
 class Cache:
-    """Oracle and core results, computed once per module."""
+    """Oracle answers and core results, computed (or read) once per module."""
 
     def __init__(self):
         self.results = {}
+        self.stored = stored_reference()
 
     def get(self, name):
         if name not in self.results:
@@ -144,23 +226,14 @@ class Cache:
         return self.results[name]
 
     def _compute(self, name):
-        anchors, task, mode, spec = CASES[name]
-        free = oracle(anchors, task, mode, {})
-        assert free.success, free.message
-        limits = {}
-        for key, value in spec.items():
-            if isinstance(value, tuple):  # a fraction of the unconstrained peak torque
-                value = value[1] * float(np.abs(free.dense['tau']).max())
-            limits[key] = value
-        constrained = oracle(anchors, task, mode, limits)
-        assert constrained.success, constrained.message
-        robot = core_robot(anchors, limits)
-        start, goal, tf = task
-        # a generous budget: these tests check accuracy (benchmarks/bench_limits.py: speed)
-        result = planner_module.plan(start, goal, tf, mode=mode, robot=robot, compare=False,
-                                     time_budget=30.0)
-        return {'free': free, 'oracle': constrained, 'limits': limits, 'robot': robot,
-                'result': result}
+        if name in STORED:
+            reference = self.stored[name]
+            result = core_plan(name, reference['limits'])
+        else:
+            unconstrained = oracle_limits(name)
+            result = core_plan(name, unconstrained[0])
+            reference = oracle_reference(name, result, unconstrained)
+        return {'reference': reference, 'limits': reference['limits'], 'result': result}
 
 
 @pytest.fixture(scope='module')
@@ -170,35 +243,43 @@ def cache():
 
 @pytest.mark.parametrize('name', CASES)
 def test_constrained_plan_equals_the_direct_method(cache, name):
-    anchors, task, mode, _ = CASES[name]
+    _, _, mode, _ = CASES[name]
     entry = cache.get(name)
-    free, direct, limits, result = (entry[k] for k in ('free', 'oracle', 'limits', 'result'))
+    reference, limits, result = entry['reference'], entry['limits'], entry['result']
     # the task is a constrained one: without the limits the optimum breaks one of them
-    assert violates(free, limits), (name, limits)
+    assert reference['free_breaks'], (name, limits)
     assert result.success, f'{result.status}: {result.message}'
     assert result.status == 'success'
     assert result.limits_feasible
-    J_dir = direct.objective
-    if mode == 'balanced' and result.objective < J_dir * (1.0 - RTOL):
-        # another basin in the masses: let the oracle start from the core's masses
-        again = oracle(anchors, task, mode, limits,
-                       initial_counterweights=result.counterweights)
-        if again.success and max(again.violation.values()) <= 1e-6:
-            J_dir = min(J_dir, again.objective)
-    for n_intervals in (120, 240):
-        if result.objective >= J_dir * (1.0 - 0.5 * RTOL):
-            break
-        # the oracle's excess at N = 60 reaches 1.5e-4 on strongly constrained tasks (its
-        # module docstring): refine it (a finer feasible motion, still an upper bound)
-        masses = {'initial_counterweights': result.counterweights} if mode == 'balanced' else {}
-        finer = oracle(anchors, task, mode, limits, n_intervals=n_intervals, **masses)
-        if finer.success and max(finer.violation.values()) <= 1e-6:
-            J_dir = min(J_dir, finer.objective)
-    assert abs(result.objective / J_dir - 1.0) < RTOL, (result.objective, J_dir)
+    J_dir = reference['objective']
+    hint = ('' if name not in STORED else '; if the core found a lower basin, rerun '
+            '`python test/test_limits_crosscheck.py --write-reference`')
+    assert abs(result.objective / J_dir - 1.0) < RTOL, (result.objective, J_dir, hint)
     assert result.objective <= J_dir * (1.0 + RTOL), (result.objective, J_dir)
-    assert result.objective > free.objective * (1.0 - 1e-6)  # a limit never helps
+    # a limit never helps
+    assert result.objective > reference['free_objective'] * (1.0 - 1e-6)
     if mode == 'balanced':
         assert np.all(np.asarray(result.counterweights) >= 0.0)
+
+
+@pytest.mark.parametrize('name', ['paper3-balanced', 'four1-fixed'])
+def test_the_stored_answers_are_the_oracles(name):
+    """Two stored cases re-solved by the oracle: the table is what the oracle gives."""
+    stored = stored_reference()[name]
+    limits, free = oracle_limits(name)
+    anchors, task, mode, _ = CASES[name]
+    constrained = oracle(anchors, task, mode, limits)
+    assert limits.keys() == stored['limits'].keys()
+    for key, value in limits.items():
+        assert value == pytest.approx(stored['limits'][key], rel=1e-6)
+    assert violates(free, limits) == stored['free_breaks']
+    assert free.objective == pytest.approx(stored['free_objective'], rel=1e-6)
+    assert constrained.objective == pytest.approx(stored['objective_60'], rel=1e-6)
+    assert stored['objective'] <= stored['objective_60']
+
+
+def test_every_seeded_case_is_stored():
+    assert set(stored_reference()) == set(STORED)
 
 
 @pytest.mark.parametrize('name', CASES)
@@ -289,3 +370,26 @@ def test_fastest_time_agrees_with_the_direct_method(name):
     assert not below.success
     # an infeasible plan carries the fastest time its own budget found (test_infeasible.py)
     assert abs(below.fastest_feasible_time - tf) < FASTEST_TOL
+
+
+def write_reference():
+    """Solve every stored case with the oracle (and the core) and write REFERENCE_FILE."""
+    cases = {}
+    for name in STORED:
+        unconstrained = oracle_limits(name)
+        cases[name] = oracle_reference(name, core_plan(name, unconstrained[0]),
+                                       unconstrained)
+        print(name, cases[name]['objective'], flush=True)
+    with open(REFERENCE_FILE, 'w') as f:
+        json.dump({'note': 'written by python test/test_limits_crosscheck.py '
+                           '--write-reference: the direct oracle (direct_reference.py) '
+                           'on the seeded random cases of case_table()',
+                   'cases': cases}, f, indent=1, sort_keys=True)
+        f.write('\n')
+
+
+if __name__ == '__main__':
+    parser = argparse.ArgumentParser(description=write_reference.__doc__)
+    parser.add_argument('--write-reference', action='store_true', required=True)
+    parser.parse_args()
+    write_reference()
