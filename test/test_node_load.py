@@ -209,7 +209,12 @@ def test_memory_stays_flat_over_300_requests_and_compilation_is_announced(contex
         assert node.wait_for_output('ready', 300.0), node.output()
         output = node.output()
         assert 'compiling the model to ' in output
-        assert output.index('compiling the model to ') < output.index('ready')
+        ready = output.index('ready')
+        assert output.index('compiling the model to ') < ready
+        # every library a plan with limits uses is built before 'ready', the exact law's
+        # too (it used to be built inside the first constrained plan's time budget)
+        for library in ('cbp_canonical_3_', 'cbp_model_3_', 'cbp_limits_3_', 'cbp_law_3_'):
+            assert library in output[:ready], (library, output)
         rss = []
         for k in range(300):
             start, goal = (START, GOAL) if k % 2 == 0 else (GOAL, START)
@@ -225,5 +230,6 @@ def test_memory_stays_flat_over_300_requests_and_compilation_is_announced(contex
         client.destroy()
         rc = node.stop(signal.SIGTERM)
     assert rc == 0, node.output()[-3000:]
+    assert 'compiling' not in node.output()[ready:]
     growth = [(r - rss[0]) / 1024 for r in rss[1:]]
     assert max(growth) < 8.0, f'RSS grew by {growth} MB after request 50 ({rss} kB)'

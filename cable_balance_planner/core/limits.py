@@ -159,6 +159,11 @@ def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
 FUNCTION_NAMES = ('affine', 'kkt_jac', 'f', 'f_jac', 'trajectory')
 
 
+def load_law(n):
+    """Load (building it into the compile cache if needed) the compiled exact law of n cables."""
+    return compiled_law(n, _build_law_functions, __file__)
+
+
 @lru_cache(maxsize=None)
 def _limit_functions(n):
     """Compiled functions of the constrained system for n cables (loaded from the cache)."""
@@ -427,8 +432,7 @@ class ConstrainedSystem:
         self._rows = np.flatnonzero(on)
         self._fns = _batched_functions(n)
         # the exact law and f in one compiled call (None: the NumPy path)
-        self._compiled = (compiled_law(n, _build_law_functions, __file__)
-                          if self.exact and self._rows.size else None)
+        self._compiled = load_law(n) if self.exact and self._rows.size else None
         self._free = CanonicalSystem(robot)
         self._warm = {}     # number of nodes -> torques, active set of the last call
         # number of nodes -> y, mc, the law and f of the last call (least recent first)

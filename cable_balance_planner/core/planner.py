@@ -1,6 +1,7 @@
 """`plan` and `fastest_time`: the one-shot entry points of the ROS-free core."""
 
 import math
+import threading
 import time
 from types import SimpleNamespace
 
@@ -12,7 +13,7 @@ from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancin
 from .direct import fastest_coarse_time, prepare, solve_coarse
 from .guess import coarse_guess, unbalanced_effort
 from .limit_check import check_limits, dense_times, violation_message, VIOLATION_TOL
-from .limits import ConstrainedSystem, limit_kinds
+from .limits import ConstrainedSystem, limit_kinds, load_law
 from .model import RobotModel
 from .pmp import CanonicalSystem, N_CORE
 from .result import evaluate, minimum_tensions, objective, PlanResult
@@ -178,12 +179,31 @@ def load_models(robot):
     Return the CanonicalSystem and RobotModel of `robot`, the limits' functions loaded too.
 
     The first call for a number of cables compiles the model once (5-60 s; cached on
-    disk): `codegen` logs it.
+    disk): `codegen` logs it. With limits, the exact law's library is built here too, so
+    that no plan's time budget pays for it, and the limits' library, the largest, is built
+    in a second thread meanwhile, so that two compilers run at once (paper robot, empty
+    cache: 23 s -> 14 s on two cores); its constructor is then called again here, which
+    loads the built functions from their cache or raises what went wrong.
     """
-    system, model = CanonicalSystem(robot), RobotModel(robot)
+    builder = None
     if robot.has_limits:
+        builder = threading.Thread(target=_build_quietly, args=(robot,),
+                                   name='cbp-limits-build', daemon=True)
+        builder.start()
+    system, model = CanonicalSystem(robot), RobotModel(robot)
+    if builder is not None:
+        load_law(robot.n_cables)
+        builder.join()
         ConstrainedSystem(robot, 1.0, 1.0)
     return system, model
+
+
+def _build_quietly(robot):
+    """Build the limits' functions of `robot`; an error is raised again by the caller."""
+    try:
+        ConstrainedSystem(robot, 1.0, 1.0)
+    except Exception:   # noqa: B902 (load_models calls the constructor again and raises it)
+        pass
 
 
 def coarse_intervals(final_time, balanced):
