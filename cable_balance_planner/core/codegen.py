@@ -186,7 +186,7 @@ def _source(functions, name):
 def _build(compiler, source, library, cflags):
     """Compile `source` into `library` atomically (safe against concurrent builders)."""
     os.makedirs(os.path.dirname(library), exist_ok=True)
-    _LOG.info('compiling the model to %s (once per number of cables; this takes 5-20 s)',
+    _LOG.info('compiling the model to %s (once per number of cables; this takes 5-40 s)',
               library)
     with tempfile.TemporaryDirectory(dir=os.path.dirname(library)) as tmp:
         c_file = os.path.join(tmp, 'model.c')
