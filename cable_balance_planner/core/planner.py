@@ -182,8 +182,8 @@ def load_models(robot):
     disk): `codegen` logs it. With limits, the exact law's library is built here too, so
     that no plan's time budget pays for it, and the limits' library, the largest, is built
     in a second thread meanwhile, so that two compilers run at once (paper robot, empty
-    cache: 23 s -> 14 s on two cores); its constructor is then called again here, which
-    loads the built functions from their cache or raises what went wrong.
+    cache: 23 s, and 2 s in the first plan, -> 13 s); its constructor is then called
+    again, which loads the built functions from their cache or raises what went wrong.
     """
     builder = None
     if robot.has_limits:
