@@ -18,3 +18,10 @@ os.environ.pop('ROS_STATIC_PEERS', None)
 os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 100))
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='cbp_ros_log_'))
+
+# The direct oracle remembers its answers for this session: several modules ask it the same
+# problem (the floor task of test_direct_reference_limits.py and test_limits_crosscheck.py,
+# 18 s each), and IPOPT would give the same answer again.
+import direct_reference  # noqa: E402, I100 (after the environment above)
+
+direct_reference.REMEMBER = True

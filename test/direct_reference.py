@@ -200,6 +200,7 @@ and bounds are NLP parameters or variable bounds, so they need no rebuild.
 
 """
 
+import copy
 from dataclasses import dataclass
 import time
 
@@ -1177,9 +1178,37 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
     params = (mass, radius, inertia, damping, gravity)
     n = np.asarray(anchors).shape[0]
     limits = _limit_vectors(n, min_tension, max_tension, max_torque, min_height)
-    return _solve(anchors, params, start, goal, final_time, counterweights, mc_lower,
-                  mc_upper, n_intervals, tol, method, initial_counterweights, max_iter,
-                  limits=limits, previous=initial_guess)
+    args = (anchors, params, start, goal, final_time, counterweights, mc_lower, mc_upper,
+            n_intervals, tol, method, initial_counterweights, max_iter)
+    # with REMEMBER (the test session), the same problem asked again (another test module,
+    # the same task) gets a copy of the first answer, which IPOPT would give again (its
+    # ``solve_time_s`` is the first's; benchmarks that time the oracle leave it off)
+    key = _memo_key((*args, limits)) if REMEMBER and initial_guess is None else None
+    if key in _SOLVED:
+        return copy.deepcopy(_SOLVED[key])
+    sol = _solve(*args, limits=limits, previous=initial_guess)
+    if key is not None:
+        _SOLVED[key] = copy.deepcopy(sol)
+    return sol
+
+
+# Whether solve_direct remembers its answers by their arguments (`_memo_key`); the test
+# session's conftest.py turns it on.
+REMEMBER = False
+_SOLVED = {}
+
+
+def _memo_key(value):
+    """Return a hashable key of nested arguments (numbers and arrays by their values)."""
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, dict):
+        return tuple((k, _memo_key(v)) for k, v in sorted(value.items()))
+    if isinstance(value, (tuple, list)) and any(
+            v is None or isinstance(v, (str, dict, tuple, list)) for v in value):
+        return tuple(_memo_key(v) for v in value)
+    array = np.asarray(value, dtype=float)
+    return ('array', array.shape, array.tobytes())
 
 
 @dataclass
