@@ -1207,7 +1207,10 @@ def _memo_key(value):
     if isinstance(value, (tuple, list)) and any(
             v is None or isinstance(v, (str, dict, tuple, list)) for v in value):
         return tuple(_memo_key(v) for v in value)
-    array = np.asarray(value, dtype=float)
+    try:
+        array = np.asarray(value, dtype=float)
+    except ValueError:      # a sequence of arrays of different shapes
+        return tuple(_memo_key(v) for v in value)
     return ('array', array.shape, array.tobytes())
 
 
