@@ -207,6 +207,13 @@ def oracle_reference(name, result=None, unconstrained=None):
             'objective_60': float(constrained.objective), 'objective': float(J_dir)}
 
 
+def live_reference(name):
+    """Return (the oracle's answer, the core's plan) of case `name`, both solved now."""
+    unconstrained = oracle_limits(name)
+    result = core_plan(name, unconstrained[0])
+    return oracle_reference(name, result, unconstrained), result
+
+
 def stored_reference():
     """Return the stored oracle answers: case name -> `oracle_reference` dict."""
     with open(REFERENCE_FILE) as f:
@@ -230,9 +237,7 @@ class Cache:
             reference = self.stored[name]
             result = core_plan(name, reference['limits'])
         else:
-            unconstrained = oracle_limits(name)
-            result = core_plan(name, unconstrained[0])
-            reference = oracle_reference(name, result, unconstrained)
+            reference, result = live_reference(name)
         return {'reference': reference, 'limits': reference['limits'], 'result': result}
 
 
@@ -266,15 +271,13 @@ def test_constrained_plan_equals_the_direct_method(cache, name):
 def test_the_stored_answers_are_the_oracles(name):
     """Two stored cases re-solved by the oracle: the table is what the oracle gives."""
     stored = stored_reference()[name]
-    limits, free = oracle_limits(name)
-    anchors, task, mode, _ = CASES[name]
-    constrained = oracle(anchors, task, mode, limits)
-    assert limits.keys() == stored['limits'].keys()
-    for key, value in limits.items():
+    now = oracle_reference(name)        # without the core's plan: no refinement
+    assert now['limits'].keys() == stored['limits'].keys()
+    for key, value in now['limits'].items():
         assert value == pytest.approx(stored['limits'][key], rel=1e-6)
-    assert violates(free, limits) == stored['free_breaks']
-    assert free.objective == pytest.approx(stored['free_objective'], rel=1e-6)
-    assert constrained.objective == pytest.approx(stored['objective_60'], rel=1e-6)
+    assert now['free_breaks'] == stored['free_breaks']
+    assert now['free_objective'] == pytest.approx(stored['free_objective'], rel=1e-6)
+    assert now['objective_60'] == pytest.approx(stored['objective_60'], rel=1e-6)
     assert stored['objective'] <= stored['objective_60']
 
 
@@ -376,9 +379,7 @@ def write_reference():
     """Solve every stored case with the oracle (and the core) and write REFERENCE_FILE."""
     cases = {}
     for name in STORED:
-        unconstrained = oracle_limits(name)
-        cases[name] = oracle_reference(name, core_plan(name, unconstrained[0]),
-                                       unconstrained)
+        cases[name], _ = live_reference(name)
         print(name, cases[name]['objective'], flush=True)
     with open(REFERENCE_FILE, 'w') as f:
         json.dump({'note': 'written by python test/test_limits_crosscheck.py '
