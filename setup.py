@@ -49,7 +49,7 @@ setup(
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks']),
     # the C sources of the exact control law (per-node QP, one-call law), compiled at first use
-    package_data={'cable_balance_planner.core': ['pdas.c', 'law.c']},
+    package_data={'cable_balance_planner.core.indirect': ['pdas.c', 'law.c']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

@@ -19,8 +19,8 @@ median of ten solves of the paper's two paths (tf = 1 s). No ROS.
 import argparse
 import math
 
-from cable_balance_planner.core.direct import solve_coarse
-from cable_balance_planner.core.robot import paper_robot, RobotParameters
+from cable_balance_planner.core.direct.direct import solve_coarse
+from cable_balance_planner.core.model.robot import paper_robot, RobotParameters
 import numpy as np
 
 

@@ -17,11 +17,11 @@ import math
 import time
 
 from cable_balance_planner import plan, RobotParameters, SolverOptions
-from cable_balance_planner.core.bvp import active_set
-from cable_balance_planner.core.direct import solve_coarse, solve_coarse_multistart
-from cable_balance_planner.core.pmp import CanonicalSystem
+from cable_balance_planner.core.direct.direct import solve_coarse, solve_coarse_multistart
+from cable_balance_planner.core.indirect.bvp import active_set
+from cable_balance_planner.core.indirect.pmp import CanonicalSystem
+from cable_balance_planner.core.model.robot import paper_robot
 from cable_balance_planner.core.result import objective
-from cable_balance_planner.core.robot import paper_robot
 import numpy as np
 
 

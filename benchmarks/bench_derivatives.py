@@ -18,10 +18,10 @@ import statistics
 import sys
 import time
 
-from cable_balance_planner.core import codegen
-from cable_balance_planner.core.dynamics import robot_theta
-from cable_balance_planner.core.pmp import _canonical_functions
-from cable_balance_planner.core.robot import paper_robot
+from cable_balance_planner.core.indirect.pmp import _canonical_functions
+from cable_balance_planner.core.model import codegen
+from cable_balance_planner.core.model.dynamics import robot_theta
+from cable_balance_planner.core.model.robot import paper_robot
 import numpy as np
 
 NODES = 50

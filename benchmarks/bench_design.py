@@ -26,7 +26,7 @@ import statistics
 import sys
 import time
 
-from cable_balance_planner.core.design import design_counterweights, RandomMoves
+from cable_balance_planner.core.planning.design import design_counterweights, RandomMoves
 import numpy as np
 
 

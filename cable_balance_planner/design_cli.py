@@ -2,7 +2,7 @@
 `cable-balance-design`: which counterweights to mount for a workload (no ROS graph needed).
 
 Reads a workload YAML file (tasks and/or seeded random moves, doc/tasks.md), recommends one
-set of counterweights for all of its moves (`core.design.design_counterweights`), and
+set of counterweights for all of its moves (`core.planning.design.design_counterweights`), and
 prints a table per task: J unbalanced, J with the recommended masses, J with each move's
 own optimal masses (the lower bound), the reduction, the minimum tension and feasibility.
 ``--json`` prints the same as one JSON object, ``--plot DIR`` writes two figures.
@@ -18,8 +18,8 @@ import os
 import sys
 import time
 
-from .core.config import config_from_params, load_config
-from .core.design import design_counterweights, load_workload
+from .core.planning.config import config_from_params, load_config
+from .core.planning.design import design_counterweights, load_workload
 from .core.report import _clean, summary
 
 PROG = 'cable-balance-design'

@@ -1,8 +1,8 @@
 """BatchedFunction: the same numbers as CasADi's own mapped call, node first, dense."""
 
-from cable_balance_planner.core.batch import BatchedFunction
-from cable_balance_planner.core.limits import _limit_functions
-from cable_balance_planner.core.pmp import _canonical_functions
+from cable_balance_planner.core.indirect.limits import _limit_functions
+from cable_balance_planner.core.indirect.pmp import _canonical_functions
+from cable_balance_planner.core.model.batch import BatchedFunction
 import casadi as ca
 import numpy as np
 from numpy.testing import assert_array_equal

@@ -9,7 +9,7 @@ import os
 import subprocess
 import sys
 
-from cable_balance_planner.core.config import config_from_params, load_config
+from cable_balance_planner.core.planning.config import config_from_params, load_config
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -236,7 +236,7 @@ def _doc_table(first_header):
 
 
 def test_doc_lists_every_parameter_with_its_default():
-    from cable_balance_planner.core.config import ALL_PARAMETERS
+    from cable_balance_planner.core.planning.config import ALL_PARAMETERS
 
     def shown(value):
         if isinstance(value, bool):
@@ -257,7 +257,7 @@ def test_doc_lists_every_json_key(path1_json):
 
 def test_pulley_angle_is_zero_at_the_origin_and_grows_as_the_cable_shortens(path1_json):
     """beta_i = (|P_i| - |P_i - X|) / r, the documented zero and sign."""
-    from cable_balance_planner.core.robot import paper_robot
+    from cable_balance_planner.core.model.robot import paper_robot
 
     robot = paper_robot()
     P, r = np.array(robot.anchors), robot.pulley_radius

@@ -12,10 +12,10 @@ import math
 import re
 
 from cable_balance_planner import plan, RobotParameters
-from cable_balance_planner.core import direct
-from cable_balance_planner.core.direct import (fastest_coarse_time, solve_coarse,
-                                               solve_coarse_multistart)
-from cable_balance_planner.core.robot import paper_robot
+from cable_balance_planner.core.direct import direct
+from cable_balance_planner.core.direct.direct import (fastest_coarse_time, solve_coarse,
+                                                      solve_coarse_multistart)
+from cable_balance_planner.core.model.robot import paper_robot
 from direct_reference import solve_direct
 import numpy as np
 from numpy.testing import assert_allclose

@@ -12,9 +12,9 @@ import os
 import subprocess
 import sys
 
-from cable_balance_planner.core.design import (design_counterweights, draw_moves,
-                                               parse_workload, RandomMoves, TaskSpec)
-from cable_balance_planner.core.robot import paper_robot, RobotParameters
+from cable_balance_planner.core.model.robot import paper_robot, RobotParameters
+from cable_balance_planner.core.planning.design import (design_counterweights, draw_moves,
+                                                        parse_workload, RandomMoves, TaskSpec)
 from direct_task_reference import solve_direct_task
 import numpy as np
 from numpy.testing import assert_allclose

@@ -12,11 +12,11 @@ to the indirect solution's own discretisation error).
 import time
 
 from cable_balance_planner import plan
-from cable_balance_planner.core.bvp import SolverOptions
-from cable_balance_planner.core.continuation import descend_masses
-from cable_balance_planner.core.model import RobotModel
-from cable_balance_planner.core.pmp import CanonicalSystem
-from cable_balance_planner.core.robot import paper_robot
+from cable_balance_planner.core.indirect.bvp import SolverOptions
+from cable_balance_planner.core.indirect.continuation import descend_masses
+from cable_balance_planner.core.indirect.pmp import CanonicalSystem
+from cable_balance_planner.core.model.robot import paper_robot
+from cable_balance_planner.core.model.robot_model import RobotModel
 from direct_reference import solve_direct
 import numpy as np
 import pytest

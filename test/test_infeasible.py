@@ -15,7 +15,7 @@ import subprocess
 import sys
 
 from cable_balance_planner import plan
-from cable_balance_planner.core.planner import bisect_fastest, FASTEST_TOL, MIN_BRACKET
+from cable_balance_planner.core.planning.planner import bisect_fastest, FASTEST_TOL, MIN_BRACKET
 import pytest
 
 PATH1 = ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3))

@@ -13,11 +13,11 @@ import math
 import time
 
 from cable_balance_planner import plan, RobotParameters
-from cable_balance_planner.core import codegen
-from cable_balance_planner.core.bvp import SolverOptions
-from cable_balance_planner.core.exact import solve_exact
-from cable_balance_planner.core.limits import ConstrainedSystem
-from cable_balance_planner.core.model import RobotModel
+from cable_balance_planner.core.indirect.bvp import SolverOptions
+from cable_balance_planner.core.indirect.exact import solve_exact
+from cable_balance_planner.core.indirect.limits import ConstrainedSystem
+from cable_balance_planner.core.model import codegen
+from cable_balance_planner.core.model.robot_model import RobotModel
 from cable_balance_planner.core.report import to_json_dict
 import numpy as np
 from numpy.testing import assert_allclose, assert_array_equal
@@ -123,7 +123,7 @@ def test_control_law_minimises_the_augmented_hamiltonian(path1_min_tension_5):
 
     def H(x, k):
         g = A[k] @ x + b[k]
-        from cable_balance_planner.core.limits import _relaxed_log
+        from cable_balance_planner.core.indirect.limits import _relaxed_log
         return x @ x + q[k] @ x + _relaxed_log(g, system._delta)[0] @ system._w
 
     for k in range(y.shape[1]):

@@ -5,10 +5,10 @@ Also: the exact Jacobians of the canonical system against central finite differe
 Hamiltonian's stationarity in tau (eq. 27), and compiled against interpreted evaluation.
 """
 
-from cable_balance_planner.core import codegen
-from cable_balance_planner.core.model import RobotModel
-from cable_balance_planner.core.pmp import _canonical_functions, CanonicalSystem
-from cable_balance_planner.core.robot import paper_robot, RobotParameters
+from cable_balance_planner.core.indirect.pmp import _canonical_functions, CanonicalSystem
+from cable_balance_planner.core.model import codegen
+from cable_balance_planner.core.model.robot import paper_robot, RobotParameters
+from cable_balance_planner.core.model.robot_model import RobotModel
 import numpy as np
 from numpy.testing import assert_allclose
 import numpy_model as ref

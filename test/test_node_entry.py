@@ -8,7 +8,7 @@ own, so that a recording it should not write would show.
 import os
 import subprocess
 
-from cable_balance_planner.core.config import ALL_PARAMETERS
+from cable_balance_planner.core.planning.config import ALL_PARAMETERS
 from cable_balance_planner.ros.node_main import check_domain_id, user_args
 from planner_client import check_installed_copy, executable
 import pytest

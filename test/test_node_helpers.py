@@ -10,7 +10,7 @@ import re
 import struct
 
 from bag_samples import declare_topics, goal_pose, GOALS, NS, record_plan
-from cable_balance_planner.core.config import ALL_PARAMETERS, load_config
+from cable_balance_planner.core.planning.config import ALL_PARAMETERS, load_config
 from cable_balance_planner.ros import bag_format
 from cable_balance_planner.ros import recorder as rec
 from cable_balance_planner.ros.messages import escape
@@ -117,7 +117,7 @@ def test_empty_summary_groups_are_dropped(tmp_path, messages):
 
 
 def test_failing_disk_bounds_pending_bytes_and_stops_recording(tmp_path):
-    from cable_balance_planner.core.planner import plan
+    from cable_balance_planner.core.planning.planner import plan
     result = plan([0.5, -0.3, 1.1], GOALS[0], 1.0)
     recorder = rec.BagRecorder(str(tmp_path), max_pending_bytes=200_000)
     declare_topics(recorder)

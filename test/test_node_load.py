@@ -13,8 +13,8 @@ import signal
 import subprocess
 import sys
 
-from cable_balance_planner.core.config import load_config
-from cable_balance_planner.core.robot import RobotParameters
+from cable_balance_planner.core.model.robot import RobotParameters
+from cable_balance_planner.core.planning.config import load_config
 from diagnostic_msgs.msg import DiagnosticArray
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory

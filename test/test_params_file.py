@@ -13,9 +13,9 @@ import os
 import re
 import subprocess
 
-from cable_balance_planner.core import config
-from cable_balance_planner.core.planner import plan
-from cable_balance_planner.core.robot import RobotParameters
+from cable_balance_planner.core.model import config
+from cable_balance_planner.core.model.robot import RobotParameters
+from cable_balance_planner.core.planning.planner import plan
 from planner_client import executable, NodeProcess, PlannerClient, rclpy_context
 import pytest
 

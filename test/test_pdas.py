@@ -6,7 +6,8 @@ method (`pdas.c`) must give what the NumPy method gives (same torques, multiplie
 sets and convergence flags), and both must satisfy the KKT conditions of the problem.
 """
 
-from cable_balance_planner.core import codegen, pdas
+from cable_balance_planner.core.indirect import pdas
+from cable_balance_planner.core.model import codegen
 import numpy as np
 from numpy.testing import assert_allclose, assert_array_equal
 import pytest

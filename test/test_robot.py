@@ -2,7 +2,7 @@
 
 import math
 
-from cable_balance_planner.core.robot import paper_robot, RobotParameters
+from cable_balance_planner.core.model.robot import paper_robot, RobotParameters
 import numpy as np
 import pytest
 

@@ -11,7 +11,7 @@ import math
 from types import SimpleNamespace
 
 from cable_balance_planner import plan, RobotParameters
-from cable_balance_planner.core import planner
+from cable_balance_planner.core.planning import planner
 import direct_reference as ref
 import numpy as np
 import pytest

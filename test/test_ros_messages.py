@@ -4,7 +4,7 @@ import dataclasses
 import math
 
 from builtin_interfaces.msg import Duration, Time
-from cable_balance_planner.core.planner import plan
+from cable_balance_planner.core.planning.planner import plan
 from cable_balance_planner.ros import messages
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Transform, Vector3
@@ -215,7 +215,7 @@ def test_slack_report(result):
 
 def test_a_cable_along_its_limit_is_not_slack():
     """With T >= 5 N active, the plan's cable runs along 5 N (to rounding): no slack report."""
-    from cable_balance_planner.core.robot import RobotParameters
+    from cable_balance_planner.core.model.robot import RobotParameters
     limited = plan((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0, mode='fixed',
                    robot=RobotParameters(min_tension=5.0), compare=False, time_budget=30.0)
     assert limited.success and limited.constrained

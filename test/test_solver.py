@@ -7,7 +7,7 @@ the Hamiltonian along an optimal motion of this autonomous problem.
 """
 
 from cable_balance_planner import plan, RobotParameters
-from cable_balance_planner.core.robot import paper_robot
+from cable_balance_planner.core.model.robot import paper_robot
 import numpy as np
 from numpy.testing import assert_allclose
 import numpy_model as ref

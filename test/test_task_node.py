@@ -10,7 +10,7 @@ counterweights message and one status with the totals and the per-move J.
 import json
 
 from cable_balance_planner import plan_task
-from cable_balance_planner.core.robot import paper_robot
+from cable_balance_planner.core.model.robot import paper_robot
 import numpy as np
 from numpy.testing import assert_allclose
 import numpy_model as ref

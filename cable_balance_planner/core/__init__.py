@@ -4,12 +4,12 @@ ROS-free core of cable_balance_planner: model, optimal control, solver (numpy, s
 Nothing in this package imports rclpy.
 """
 
-from .bvp import SolverOptions
-from .design import design_counterweights, DesignResult, RandomMoves, TaskSpec
-from .planner import fastest_time, plan
+from .indirect.bvp import SolverOptions
+from .model.robot import paper_robot, RobotParameters
+from .planning.design import design_counterweights, DesignResult, RandomMoves, TaskSpec
+from .planning.planner import fastest_time, plan
+from .planning.task import plan_task, TaskResult
 from .result import PlanResult, Trajectory
-from .robot import paper_robot, RobotParameters
-from .task import plan_task, TaskResult
 
 __all__ = ['plan', 'fastest_time', 'PlanResult', 'Trajectory', 'RobotParameters',
            'SolverOptions', 'paper_robot', 'plan_task', 'TaskResult', 'design_counterweights',

@@ -7,6 +7,8 @@ import numpy as np
 # Gauss-Legendre points per mesh interval for the objective, eq. (32): exact for the
 # polynomial degree of the collocation solution and far below its error for tau^T tau.
 QUADRATURE_POINTS = 5
+# The request modes: balanced optimises the counterweights, fixed takes them as given.
+MODES = ('balanced', 'fixed')
 
 
 @dataclass(frozen=True)

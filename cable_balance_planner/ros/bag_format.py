@@ -16,7 +16,7 @@ import zlib
 from mcap.writer import CompressionType, LIBRARY_IDENTIFIER
 import yaml
 
-from ..core.config import NODE_NAME
+from ..core.planning.config import NODE_NAME
 
 METADATA_VERSION = 9
 STORAGE_IDENTIFIER = 'mcap'
@@ -392,7 +392,7 @@ def parameters_yaml(values, node_name=NODE_NAME):
     -------
     str
         ``node_name:\n  ros__parameters:\n    robot:\n      mass: 3.0 ...``, in the order
-        of `values`; infinities as ``.inf``; readable by ``core.config.load_config`` and by
+        of `values`; infinities as ``.inf``; readable by ``core.planning.config.load_config`` and by
         ``--params-file``.
 
     """

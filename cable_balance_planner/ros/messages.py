@@ -38,8 +38,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..core.config import check_fields, JOINT_FIELDS  # noqa: F401 (check_fields: API)
 from ..core.limit_check import VIOLATION_TOL
+from ..core.planning.config import check_fields, JOINT_FIELDS  # noqa: F401 (check_fields: API)
 from ..core.report import reduction_percent
 
 # Point fields of a JointTrajectory, in message order.

@@ -10,7 +10,7 @@ included, goes to `node.main` untouched.
 import os
 import sys
 
-from ..core.config import ALL_PARAMETERS, NODE_NAME
+from ..core.planning.config import ALL_PARAMETERS, NODE_NAME
 
 #: Valid ROS_DOMAIN_ID values (Fast DDS's port mapping: 7400 + 250 x id + 0..; < 65536).
 DOMAIN_ID_RANGE = (0, 232)

@@ -29,9 +29,9 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.parameter import Parameter
 
-from ..core.config import ALL_PARAMETERS, check_task, config_from_params, NODE_NAME
-from ..core.config import read_params_file, STAMP_POLICIES
-from ..core.planner import MODES
+from ..core.planning.config import ALL_PARAMETERS, check_task, config_from_params, NODE_NAME
+from ..core.planning.config import read_params_file, STAMP_POLICIES
+from ..core.result import MODES
 
 __all__ = ['check_command_line', 'check_domain_id', 'check_task', 'declare_parameters',
            'node_config', 'ParameterGuard', 'STAMP_POLICIES']
@@ -164,7 +164,7 @@ def check_command_line(args=None, prog=NODE_NAME, err=None):
 
     ``ROS_DOMAIN_ID`` must be valid (`check_domain_id`). Every ``--params-file`` is read
     as ``cable-balance-plan --config`` reads its file
-    (`core.config.read_params_file`: sections for this node, unknown names, types), the
+    (`core.planning.config.read_params_file`: sections for this node, unknown names, types), the
     files together (a later one overrides an earlier one) are checked as the node checks
     its parameters (`node_config`), and rcl's own parse of the ROS arguments must succeed.
     A failure is printed as one line on `err`.

@@ -25,7 +25,7 @@ import threading
 import time
 import traceback
 
-from ..core.config import NODE_NAME
+from ..core.planning.config import NODE_NAME
 
 #: Items that may wait for the writer thread; more are dropped (counted).
 MAX_ITEMS = 100_000

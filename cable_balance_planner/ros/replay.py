@@ -564,12 +564,12 @@ def recorded_parameters(contents, err=None):
     """
     Return [(messages before it, PlannerConfig)] of the parameters records of a bag.
 
-    The node writes a Metadata record `core.config.PARAMETERS_METADATA` (key
-    `core.config.PARAMETERS_KEY`: a ROS 2 parameters file) when the recording opens and
+    The node writes a Metadata record `core.planning.config.PARAMETERS_METADATA` (key
+    `core.planning.config.PARAMETERS_KEY`: a ROS 2 parameters file) when the recording opens and
     again after each parameter change. A record that does not read back is reported on
     `err` and left out.
     """
-    from ..core.config import config_from_yaml_text, PARAMETERS_KEY, PARAMETERS_METADATA
+    from ..core.planning.config import config_from_yaml_text, PARAMETERS_KEY, PARAMETERS_METADATA
 
     err = sys.stderr if err is None else err
     out = []
@@ -604,7 +604,7 @@ def attach_parameters(requests, records, override=None, override_name=None, err=
         The first configuration in force (for the start of the first goal_pose plan).
 
     """
-    from ..core.config import config_from_params, differences
+    from ..core.planning.config import config_from_params, differences
 
     err = sys.stderr if err is None else err
     if override is not None:
@@ -745,7 +745,7 @@ def replan(requests, start_position, rtol, atol, out=None):
 
 def _replan_one(request, start, rtol, atol):
     """Re-plan one request with each candidate configuration; return (result word, plan)."""
-    from ..core.planner import plan
+    from ..core.planning.planner import plan
 
     rec = request.recorded
     counterweights = rec.counterweights if rec.mode == 'fixed' else None
@@ -811,7 +811,7 @@ def _print_table(rows, out):
 
 def run_replan(contents, args, out=None, err=None):
     """Run ``--replan`` on a loaded bag; return the exit code (see `replan`)."""
-    from ..core.config import load_config
+    from ..core.planning.config import load_config
 
     require_ros('--replan')
     override = load_config(args.config) if args.config else None

@@ -3,7 +3,7 @@ Tasks on ``~/plan_request``: a MultiDOFJointTrajectory with more than two points
 
 points[0] is the start (time_from_start 0) and points[k] waypoint k at its cumulative
 time_from_start, so the request is a task of K = len(points) - 1 rest-to-rest moves
-(`core.task.plan_task`). The node plans it in its mode (balanced: one set of masses for
+(`core.planning.task.plan_task`). The node plans it in its mode (balanced: one set of masses for
 the whole task; fixed: parameter ``counterweights``) and publishes the moves back to back
 as one trajectory per output topic (`TaskResult.sample_rate`: one time_from_start axis,
 rest at every waypoint), one ``~/counterweights`` and one ``~/plan_status`` whose key/values
@@ -20,7 +20,7 @@ import numpy as np
 from std_msgs.msg import Header
 
 from . import messages
-from ..core.task import plan_task
+from ..core.planning.task import plan_task
 
 
 def is_task_request(msg):

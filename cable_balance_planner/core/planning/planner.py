@@ -7,19 +7,18 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .bvp import active_set, budget_message, mass_kkt, SolverOptions
-from .continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
-                           solve_with_limits)
-from .direct import fastest_coarse_time, prepare, solve_coarse
-from .guess import coarse_guess, unbalanced_effort
-from .limit_check import check_limits, dense_times, violation_message, VIOLATION_TOL
-from .limits import ConstrainedSystem, limit_kinds, load_law
-from .model import RobotModel
-from .pmp import CanonicalSystem, N_CORE
-from .result import evaluate, minimum_tensions, objective, PlanResult
-from .robot import paper_robot
+from ..direct.direct import fastest_coarse_time, prepare, solve_coarse
+from ..indirect.bvp import active_set, budget_message, mass_kkt, SolverOptions
+from ..indirect.continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
+                                     solve_with_limits)
+from ..indirect.guess import coarse_guess, unbalanced_effort
+from ..indirect.limits import ConstrainedSystem, limit_kinds, load_law
+from ..indirect.pmp import CanonicalSystem, N_CORE
+from ..limit_check import check_limits, dense_times, violation_message, VIOLATION_TOL
+from ..model.robot import paper_robot
+from ..model.robot_model import RobotModel
+from ..result import evaluate, minimum_tensions, MODES, objective, PlanResult
 
-MODES = ('balanced', 'fixed')
 # Share of the time budget the fast path (the unconstrained indirect solve from the
 # minimum-jerk guess) may use before the globalisation takes over.
 FAST_PATH_SHARE = 0.5

@@ -30,12 +30,12 @@ import time
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from .bvp import SolverOptions
 from .planner import check_request, plan
-from .pmp import CanonicalSystem
-from .report import summary
-from .result import QUADRATURE_POINTS, Trajectory
-from .robot import paper_robot
+from ..indirect.bvp import SolverOptions
+from ..indirect.pmp import CanonicalSystem
+from ..model.robot import paper_robot
+from ..report import summary
+from ..result import QUADRATURE_POINTS, Trajectory
 
 # Bounded Newton method of `minimise_total`:
 # the method has converged when the next bounded Newton step is shorter than this, kg
@@ -292,7 +292,7 @@ def path_hessian(result):
     masses can only lower J, so this bounds the Hessian of J(mc) from above (typically
     within 5-30 %): the model of the bounded Newton method of `minimise_total`.
     """
-    from .model import RobotModel
+    from ..model.robot_model import RobotModel
     xg, wg = np.polynomial.legendre.leggauss(QUADRATURE_POINTS)
     h = np.diff(result.mesh)
     t = (result.mesh[:-1, None] + 0.5 * h[:, None] * (xg + 1.0)).ravel()
@@ -919,7 +919,7 @@ def task_summary(result, samples=None):
         ``counterweights`` and the other totals.
 
     """
-    from .report import _clean, to_json_dict
+    from ..report import _clean, to_json_dict
     moves = []
     for k, move in enumerate(result.moves):
         item = to_json_dict(move, samples) if samples else summary(move)

@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from .codegen import compile_source
+from ..model.codegen import compile_source
 
 # Iterations of the active-set method, and its tolerance on the normalised margins and
 # (relative to the torque scale) the multipliers.

@@ -18,8 +18,8 @@ from dataclasses import replace
 import numpy as np
 
 from .bvp import active_set
-from .limit_check import dense_times, VIOLATION_TOL
 from .limits import ConstrainedSystem
+from ..limit_check import dense_times, VIOLATION_TOL
 
 # Tolerance of the first, arc-finding solve (solve_bvp's relative residual).
 LOOSE_TOL = 3e-2

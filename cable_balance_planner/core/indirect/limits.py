@@ -40,16 +40,16 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from . import codegen, dynamics
-from .batch import BatchedFunction
-from .codegen import compile_functions
-from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
-                       jacobian_rate, pulley_angles, robot_theta,
-                       symbolic_robot)
 from .law import compiled_law
-from .model import column
 from .pdas import pdas, resolve_singular, solve_batched, working_set_matrix
 from .pmp import CanonicalSystem, N_CORE, split_state
+from ..model import codegen, dynamics
+from ..model.batch import BatchedFunction
+from ..model.codegen import compile_functions
+from ..model.dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
+                              jacobian_rate, pulley_angles, robot_theta,
+                              symbolic_robot)
+from ..model.robot_model import column
 
 # Stand-ins for a limit that is off (its barrier weight is then zero as well): bounds so far
 # away that the margins are finite and their barrier terms constant.

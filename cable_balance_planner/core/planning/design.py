@@ -38,9 +38,9 @@ import time
 
 import numpy as np
 
-from .bvp import SolverOptions
-from .robot import _hull_2d, paper_robot
 from .task import check_task, Move, MoveSolver, solve_move, solve_task, totals
+from ..indirect.bvp import SolverOptions
+from ..model.robot import _hull_2d, paper_robot
 
 # Default half-width (kg) and number of points of the scan of the total J along each mass
 # axis around the recommended masses (the figure of `cable-balance-design --plot`).

@@ -17,10 +17,10 @@ import os
 
 import numpy as np
 
-from . import codegen, dynamics
-from .codegen import compile_source
 from .pdas import PDAS_ITERATIONS, PDAS_TOL, SOURCE as PDAS_SOURCE
 from .pmp import N_CORE
+from ..model import codegen, dynamics
+from ..model.codegen import compile_source
 
 LAW_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'law.c')
 

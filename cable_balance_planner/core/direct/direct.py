@@ -51,11 +51,11 @@ import time
 import casadi as ca
 import numpy as np
 
-from .dynamics import (cable_jacobian, cable_tensions, generalized_force, robot_theta,
-                       symbolic_robot)
-from .guess import best_counterweights, minimum_jerk
-from .model import RobotModel
-from .robot import WORKSPACE_MARGIN
+from ..indirect.guess import best_counterweights, minimum_jerk
+from ..model.dynamics import (cable_jacobian, cable_tensions, generalized_force, robot_theta,
+                              symbolic_robot)
+from ..model.robot import WORKSPACE_MARGIN
+from ..model.robot_model import RobotModel
 
 STATUSES = ('success', 'infeasible', 'failed')
 # Largest limit violation (in units of the scales below) that still counts as feasible in

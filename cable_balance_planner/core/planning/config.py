@@ -36,8 +36,9 @@ import re
 import numpy as np
 import yaml
 
-from .bvp import SolverOptions
-from .robot import RobotParameters, triangle_anchors
+from ..indirect.bvp import SolverOptions
+from ..model.robot import RobotParameters, triangle_anchors
+from ..result import MODES
 
 NODE_NAME = 'cable_balance_planner'
 # Name of the MCAP Metadata record in which the node's recording holds the parameters it ran
@@ -300,8 +301,6 @@ def check_task(config):
         Naming the parameter and what is wrong with it.
 
     """
-    from .planner import MODES
-
     p, robot = config.params, config.robot
     if p['mode'] not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {p['mode']!r}")

@@ -17,7 +17,7 @@ from .exact import floor_holds, solve_exact
 from .guess import best_counterweights, initial_guess, minimum_jerk, rescale_time
 from .limits import ConstrainedSystem
 from .pmp import N_CORE
-from .result import objective
+from ..result import objective
 
 # Mesh limit of each attempt before the last: a solve that needs more nodes than this has
 # usually lost its way, and a continuation finds the solution faster.

@@ -42,13 +42,13 @@ from functools import lru_cache
 
 import casadi as ca
 
-from . import codegen, dynamics
-from .batch import BatchedFunction
-from .codegen import compile_functions
-from .dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
-                       inertia_matrix, jacobian_rate, pulley_angles, robot_theta,
-                       symbolic_robot)
-from .model import column
+from ..model import codegen, dynamics
+from ..model.batch import BatchedFunction
+from ..model.codegen import compile_functions
+from ..model.dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
+                              inertia_matrix, jacobian_rate, pulley_angles, robot_theta,
+                              symbolic_robot)
+from ..model.robot_model import column
 
 # Number of rows of y before mu: X, X_dot, psi_1, psi_2.
 N_CORE = 12
