@@ -392,8 +392,8 @@ def parameters_yaml(values, node_name=NODE_NAME):
     -------
     str
         ``node_name:\n  ros__parameters:\n    robot:\n      mass: 3.0 ...``, in the order
-        of `values`; infinities as ``.inf``; readable by ``core.planning.config.load_config`` and by
-        ``--params-file``.
+        of `values`; infinities as ``.inf``; readable by
+        ``core.planning.config.load_config`` and by ``--params-file``.
 
     """
     nested = {}
