@@ -20,6 +20,7 @@ from cable_balance_planner import plan, RobotParameters, SolverOptions
 from cable_balance_planner.core.direct.direct import solve_coarse, solve_coarse_multistart
 from cable_balance_planner.core.indirect.bvp import active_set
 from cable_balance_planner.core.indirect.pmp import CanonicalSystem
+from cable_balance_planner.core.model.ends import Ends
 from cable_balance_planner.core.model.robot import paper_robot
 from cable_balance_planner.core.result import objective
 import numpy as np
@@ -59,7 +60,7 @@ def main():
         t2 = time.perf_counter()
         system = CanonicalSystem(robot)
         free = np.zeros(robot.n_cables, bool) if mc is not None else coarse.mc > 0.0
-        exact = active_set(system, np.array(start), np.array(goal), coarse.t,
+        exact = active_set(system, Ends(np.array(start), np.array(goal)), coarse.t,
                            coarse.state(), coarse.mc, free, options, time.perf_counter() + 5.0,
                            balanced=mc is None)
         t3 = time.perf_counter()

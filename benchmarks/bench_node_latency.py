@@ -45,7 +45,7 @@ def percentile(values, q):
 
 def bare_solve_ms(requests):
     """Return median wall times (ms) of plan() without and with the comparison."""
-    from cable_balance_planner.core.planning.planner import plan
+    from cable_balance_planner.core.planning.pipeline import plan
 
     out = {}
     for compare in (False, True):

@@ -199,7 +199,7 @@ def record_plan(recorder, request_topic, request, result, request_id, time_ns, f
 
 def sample_plans():
     """Return two chained goal_pose plans and one fixed-mode plan_request plan."""
-    from cable_balance_planner.core.planning.planner import plan
+    from cable_balance_planner.core.planning.pipeline import plan
 
     first = plan(START, GOALS[0], 1.0)
     second = plan(GOALS[0], GOALS[1], 1.0)

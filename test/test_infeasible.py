@@ -2,7 +2,7 @@
 Requests that no motion within the limits can satisfy, as users meet them.
 
 The core's result, the CLI's JSON and exit code (and `--fastest`), and the search for the
-fastest feasible motion time (`planner.bisect_fastest`) that such a result carries. The
+fastest feasible motion time (`fastest.bisect_fastest`) that such a result carries. The
 node's ERROR status is in test_node.py. The fastest time is compared with the independent
 direct method's bisection (test_limits_crosscheck.py: 0.4825 s for Path 1 fixed with
 T_min = 0 N at N = 200, 0.4828 s at N = 60).
@@ -15,7 +15,8 @@ import subprocess
 import sys
 
 from cable_balance_planner import plan
-from cable_balance_planner.core.planning.planner import bisect_fastest, FASTEST_TOL, MIN_BRACKET
+from cable_balance_planner.core.planning.fastest import bisect_fastest
+from cable_balance_planner.core.planning.problem import HEURISTICS
 import pytest
 
 PATH1 = ((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3))
@@ -23,6 +24,8 @@ DIRECT_FASTEST = 0.4825          # s, the direct method's bisection (T_min = 0, 
 PLAN = os.path.join(os.path.dirname(sys.executable), 'cable-balance-plan')
 MESSAGE = (r'cable 2 would need -[0-9.]+ N at t = [0-9.]+ s with T_min = 0 N; the fastest '
            r'feasible motion time (found is|is about) ([0-9.]+) s \(.*\)')
+
+FASTEST_TOL, MIN_BRACKET = HEURISTICS.fastest_tol, HEURISTICS.min_bracket
 
 
 @pytest.mark.parametrize('truth', [0.0005, 0.4, 0.48377, 2.5])

@@ -17,6 +17,7 @@ from cable_balance_planner.core.indirect.bvp import SolverOptions
 from cable_balance_planner.core.indirect.exact import solve_exact
 from cable_balance_planner.core.indirect.limits import ConstrainedSystem
 from cable_balance_planner.core.model import codegen
+from cable_balance_planner.core.model.ends import Ends
 from cable_balance_planner.core.model.robot_model import RobotModel
 from cable_balance_planner.core.report import to_json_dict
 import numpy as np
@@ -360,7 +361,7 @@ def test_a_loose_solution_through_contradicting_limits_is_handed_to_the_barrier(
     free = plan(start, goal, tf, robot=robot.without_limits(), compare=False,
                 time_budget=BUDGET)
     mc = np.asarray(free.counterweights)
-    result, system = solve_exact(robot, np.array(start), np.array(goal), free.mesh,
+    result, system = solve_exact(robot, Ends(np.array(start), np.array(goal)), free.mesh,
                                  free.state(free.mesh), mc, np.ones(3, bool),
                                  SolverOptions(), time.perf_counter() + BUDGET,
                                  balanced=True, mc_max=robot.counterweight_max,

@@ -12,7 +12,7 @@ import math
 import signal
 import time
 
-from cable_balance_planner.core.planning.planner import plan
+from cable_balance_planner.core.planning.pipeline import plan
 import numpy as np
 from planner_client import check_installed_copy, goal_pose, NodeProcess, plan_request
 from planner_client import PLAN_OUTPUTS, PlannerClient, rclpy_context

@@ -117,7 +117,7 @@ def test_empty_summary_groups_are_dropped(tmp_path, messages):
 
 
 def test_failing_disk_bounds_pending_bytes_and_stops_recording(tmp_path):
-    from cable_balance_planner.core.planning.planner import plan
+    from cable_balance_planner.core.planning.pipeline import plan
     result = plan([0.5, -0.3, 1.1], GOALS[0], 1.0)
     recorder = rec.BagRecorder(str(tmp_path), max_pending_bytes=200_000)
     declare_topics(recorder)

@@ -15,7 +15,7 @@ import subprocess
 
 from cable_balance_planner.core.model.robot import RobotParameters
 from cable_balance_planner.core.planning import config
-from cable_balance_planner.core.planning.planner import plan
+from cable_balance_planner.core.planning.pipeline import plan
 from planner_client import executable, NodeProcess, PlannerClient, rclpy_context
 import pytest
 

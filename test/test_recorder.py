@@ -371,7 +371,7 @@ CRASHING_NODE = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, sys.argv[2])
     from bag_samples import declare_topics, goal_pose, NS, record_plan
-    from cable_balance_planner.core.planning.planner import plan
+    from cable_balance_planner.core.planning.pipeline import plan
     from cable_balance_planner.ros.recorder import BagRecorder
     recorder = BagRecorder(sys.argv[1])
     declare_topics(recorder)

@@ -16,7 +16,7 @@ import sys
 from bag_samples import goal_pose, INPUTS, NS, OUTPUTS, plan_messages, plan_request
 from bag_samples import sample_plans, stamp_of, write_mcap, write_recording
 from cable_balance_planner.core.planning import config
-from cable_balance_planner.core.planning.planner import plan
+from cable_balance_planner.core.planning.pipeline import plan
 from cable_balance_planner.ros import messages, replay
 import pytest
 from std_msgs.msg import Header

@@ -11,7 +11,9 @@ import math
 from types import SimpleNamespace
 
 from cable_balance_planner import plan, RobotParameters
-from cable_balance_planner.core.planning import planner
+from cable_balance_planner.core.indirect.guess import coarse_guess
+from cable_balance_planner.core.model.ends import Ends
+from cable_balance_planner.core.planning import outcome, problem as planning, stages
 import direct_reference as ref
 import numpy as np
 import pytest
@@ -47,22 +49,20 @@ def assert_a_motion_the_robot_can_make(result, start, goal, samples, residual_to
 
 def coarse_stage(robot, start, goal, tf):
     """Solve a balanced task coarsely as the planner does; return what its stages take."""
-    system, model = planner.load_models(robot)
-    options = planner.make_options({'time_budget': BUDGET})
+    options = planning.make_options({'time_budget': BUDGET})
     start, goal = np.array(start), np.array(goal)
-    coarse, deadline = planner._coarse_solve(robot, start, goal, tf, None,
-                                             planner.time.perf_counter() + BUDGET)
+    problem = planning.build_problem(robot, Ends(start, goal), tf, 'balanced', None, options)
+    budget = planning.Budget.of(BUDGET)
+    coarse = stages.coarse_solve(problem, budget)
     assert coarse.success, coarse.message
-    return SimpleNamespace(system=system, model=model, options=options, deadline=deadline,
-                           start=start, goal=goal, tf=tf, coarse=coarse)
+    return SimpleNamespace(problem=problem, budget=budget, options=options, start=start,
+                           goal=goal, tf=tf, coarse=coarse)
 
 
 def globalised_from_coarse(robot, start, goal, tf):
     """Run the globalisation of a balanced task from its coarse solve; return it all."""
     stage, tried = coarse_stage(robot, start, goal, tf), []
-    result = planner._globalised(stage.system, stage.model, stage.start, stage.goal, tf,
-                                 'balanced', None, stage.options, stage.deadline,
-                                 coarse=stage.coarse, tried=tried)
+    result = stages.globalise(stage.problem, stage.budget, coarse=stage.coarse, tried=tried)
     return result, tried, stage
 
 
@@ -128,7 +128,7 @@ def test_a_slow_balanced_move_converges_through_the_fixed_mode_stage():
     assert np.all(np.abs(result.dJ_dmc[free]) <= options.kkt_tol)
     fixed = plan(start, goal, tf, mode='fixed', counterweights=result.counterweights,
                  compare=False, time_budget=BUDGET)
-    # two solves at the default tol agree in J to ~2e-6 (planner.MINIMALITY_TOL: 1e-5)
+    # two solves at the default tol agree in J to ~2e-6 (Heuristics.minimality_tol: 1e-5)
     assert fixed.success and fixed.objective >= result.objective * (1 - 1e-5)
 
 
@@ -195,8 +195,9 @@ def test_path_1_converges_slowly_in_balanced_mode(tf):
     # found within the floor, or by the fast path and then checked
     assert result.optimality_check['level'] in ('objective_floor', 'checked')
     robot = result.robot
-    floor = planner.objective_floor(planner.load_models(robot)[1], np.array(PATH1[0]),
-                                    np.array(PATH1[1]), tf)
+    floor = outcome.objective_floor(planning.build_problem(
+        robot, Ends(np.array(PATH1[0]), np.array(PATH1[1])), tf, 'balanced', None,
+        planning.make_options({})))
     assert 0.0 <= result.objective <= floor
     sample = assert_a_motion_the_robot_can_make(result, *PATH1, 2001)
     # J is the integral of the sampled torques squared (trapezoid, 2001 samples)
@@ -241,21 +242,19 @@ def test_three_masses_freed_without_a_kkt_point_are_not_the_answer():
     """Hexagon, tf 4.28 s: the held masses keep a gradient, so the stage passes it on."""
     robot = RobotParameters(anchors=SIX)
     stage = coarse_stage(robot, (-0.3201, 0.1231, 0.8193), (0.1109, 0.2425, 1.4909), 4.284)
-    system, model, options, deadline = stage.system, stage.model, stage.options, stage.deadline
-    start, goal, tf = stage.start, stage.goal, stage.tf
-    guess = planner.coarse_guess(stage.coarse, robot, balanced=True)
-    fixed = planner._from_coarse(
-        system, model, start, goal, tf, 'fixed', guess.mc,
-        SimpleNamespace(sol=guess.sol, mc=guess.mc, free=np.zeros(6, bool)),
-        options, deadline, stage.coarse)
+    problem, budget, options = stage.problem, stage.budget, stage.options
+    guess = coarse_guess(stage.coarse, robot, balanced=True)
+    fixed = stages.from_coarse_guess(
+        problem.fixed(guess.mc), budget, stage.coarse,
+        SimpleNamespace(sol=guess.sol, mc=guess.mc, free=np.zeros(6, bool)))
     assert fixed is not None and fixed.success
-    answer, how = planner._release_block(fixed, system, model, options, deadline)
+    answer, how = stages.release_block(fixed, problem, budget)
     assert answer is None and how == 'no KKT point'
     # what it declined: the three steepest masses freed converge, the others keep
     # |dJ/dmc| above the KKT tolerance, and J is above the objective floor
     free = np.zeros(6, bool)
     free[np.argsort(-np.abs(fixed.dJ_dmc))[:3]] = True
-    block = planner._rebalance(fixed, system, model, options, deadline, free)
+    block = stages.rebalance(fixed, problem, budget, free)
     assert block is not None and block.success
     assert np.max(np.abs(block.dJ_dmc[~free])) > options.kkt_tol
-    assert block.objective > planner.objective_floor(model, start, goal, tf)
+    assert block.objective > outcome.objective_floor(problem)

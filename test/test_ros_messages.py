@@ -4,7 +4,7 @@ import dataclasses
 import math
 
 from builtin_interfaces.msg import Duration, Time
-from cable_balance_planner.core.planning.planner import plan
+from cable_balance_planner.core.planning.pipeline import plan
 from cable_balance_planner.ros import messages
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Transform, Vector3

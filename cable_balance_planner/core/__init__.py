@@ -7,7 +7,8 @@ Nothing in this package imports rclpy.
 from .indirect.bvp import SolverOptions
 from .model.robot import paper_robot, RobotParameters
 from .planning.design import design_counterweights, DesignResult, RandomMoves, TaskSpec
-from .planning.planner import fastest_time, plan
+from .planning.fastest import fastest_time
+from .planning.pipeline import plan
 from .planning.task import plan_task, TaskResult
 from .result import PlanResult, Trajectory
 

@@ -26,6 +26,7 @@ def summary(result):
         'counterweights': result.counterweights,
         'start': result.start,
         'goal': result.goal,
+        'start_velocity': result.start_velocity,
         'final_time': result.final_time,
         'min_tension': float(np.min(result.min_tension)) if feasible_data else None,
         'min_tension_per_cable': result.min_tension,

@@ -123,6 +123,8 @@ class PlanResult:
         'balanced' or 'fixed'.
     start, goal : ndarray, shape (3,)
     final_time : float
+    start_velocity : ndarray, shape (3,)
+        X_dot(0), m/s (zeros: the move starts at rest).
     objective : float
         J, eq. (32), (N m)^2 s; NaN when the solve failed.
     objective_unbalanced : float or None
@@ -150,9 +152,9 @@ class PlanResult:
     unbalanced_status : str or None
         Status of the unbalanced comparison, when made.
     optimality_check : dict
-        What was checked before ``success`` (`planner.check_optimality`): ``level``
+        What was checked before ``success`` (`pipeline.check_optimality`): ``level``
         ('extremal', 'checked', or 'objective_floor' for a balanced J within
-        `planner.OBJECTIVE_FLOOR` of the unbalanced minimum-jerk effort), ``checks`` and
+        `Heuristics.objective_floor` of the unbalanced minimum-jerk effort), ``checks`` and
         ``replaced``.
     solve_time_ms : float
         The whole call, the comparison included.
@@ -175,6 +177,7 @@ class PlanResult:
     final_time: float
     robot: object
     counterweights: np.ndarray
+    start_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
     objective: float = float('nan')
     objective_unbalanced: object = None
     active_bounds: list = field(default_factory=list)
@@ -201,7 +204,7 @@ class PlanResult:
     mesh: np.ndarray = None
     sol: object = None
     _system: object = field(default=None, repr=False)
-    # the solution at the dense times of its mesh (`planner._result`) until the dense check
+    # the solution at the dense times of its mesh (`outcome.result_of`) until the dense check
     # has used it (then None: it is the size of 16 trajectories of the mesh)
     _dense: object = field(default=None, repr=False)
 

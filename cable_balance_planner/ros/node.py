@@ -70,7 +70,7 @@ from .bag_format import PARAMETERS_KEY, PARAMETERS_RECORD, parameters_yaml
 from .params import check_command_line, current_values, declare_parameters, ParameterGuard
 from .recording import open_recorder, RecordingHook, RecordingThread
 from ..core.planning.config import NODE_NAME
-from ..core.planning.planner import compare_unbalanced, plan
+from ..core.planning.pipeline import compare_unbalanced, plan
 
 # Plan outputs: latched, so that a subscriber that joins after a plan still gets it.
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,

@@ -745,7 +745,7 @@ def replan(requests, start_position, rtol, atol, out=None):
 
 def _replan_one(request, start, rtol, atol):
     """Re-plan one request with each candidate configuration; return (result word, plan)."""
-    from ..core.planning.planner import plan
+    from ..core.planning.pipeline import plan
 
     rec = request.recorded
     counterweights = rec.counterweights if rec.mode == 'fixed' else None

@@ -438,11 +438,13 @@ def prepare(n_cables, intervals=30, *, least_violation=True, minimum_time=False,
 class _Task:
     """One request: robot numbers, boundary points, limits and the bounds of an NLP."""
 
-    def __init__(self, robot, start, goal, mc_fixed, intervals, limits):
+    def __init__(self, robot, start, goal, mc_fixed, intervals, limits, start_velocity=None):
         self.robot, self.n = robot, robot.n_cables
         self.model = RobotModel(robot)
         self.start = _point(start, 'start')
         self.goal = _point(goal, 'goal')
+        self.start_velocity = (np.zeros(3) if start_velocity is None
+                               else _point(start_velocity, 'start_velocity'))
         self.mc_fixed = None
         if mc_fixed is not None:
             mc = np.asarray(mc_fixed, dtype=float).reshape(-1)
@@ -480,9 +482,16 @@ class _Task:
     def key(self, free_time=False, elastic=False):
         return (self.n, self.intervals, free_time, self.tension_rows and not elastic, elastic)
 
-    def bounds(self, lay, relaxed=False):
-        """Return lbx, ubx, lbg, ubg of the NLP of layout `lay` (relaxed: no limits)."""
+    def bounds(self, lay, relaxed=False, tf=None):
+        """
+        Return lbx, ubx, lbg, ubg of the NLP of layout `lay` (relaxed: no limits).
+
+        `tf`: the motion time of a fixed-time NLP, whose scaled start velocity tf v_0 is a
+        bound; a free-time NLP starts at rest.
+        """
         n, m = self.n, lay.m
+        if tf is None and np.any(self.start_velocity):
+            raise ValueError('a free-time coarse solve starts at rest (no start velocity)')
         lbx, ubx = np.full(lay.n_x, -np.inf), np.full(lay.n_x, np.inf)
         soft = relaxed or lay.elastic
         tau_lim = np.full(n, np.inf) if soft else self.tau_max / self.tau_s
@@ -495,6 +504,9 @@ class _Task:
             sX, sW, _, _ = lay.node(k)
             lbx[sX] = ubx[sX] = point
             lbx[sW] = ubx[sW] = 0.0
+        if tf is not None:
+            sW = lay.node(0)[1]
+            lbx[sW] = ubx[sW] = tf * self.start_velocity   # W = tf X_dot
         lbx[lay.i_mc:lay.i_mc + n], ubx[lay.i_mc:lay.i_mc + n] = self.mc_bounds()
         if lay.free_time:
             lbx[lay.i_tf], ubx[lay.i_tf] = 1e-3, 1e3
@@ -580,7 +592,7 @@ def _point(value, name):
 def _minimum_jerk_guess(task, tf, mc, m):
     """Minimum-jerk motion with inverse-dynamics torques at m uniform nodes."""
     t = np.linspace(0.0, tf, m)
-    X, V, A = minimum_jerk(task.start, task.goal, tf, t)
+    X, V, A = minimum_jerk(task.start, task.goal, tf, t, task.start_velocity)
     return t, X, V, A, task.model.inverse_dynamics(X, V, A, mc)
 
 
@@ -689,7 +701,8 @@ def _mass_start(task, tf, mc_guess):
     if task.robot.counterweight_max <= 0.0:
         return np.zeros(task.n)      # every mass held at 0 (lsq_linear needs lo < hi)
     t = np.linspace(0.0, tf, 31)
-    mc, _ = best_counterweights(task.model, *minimum_jerk(task.start, task.goal, tf, t), t,
+    mc, _ = best_counterweights(task.model, *minimum_jerk(task.start, task.goal, tf, t,
+                                                          task.start_velocity), t,
                                 task.robot.counterweight_max)
     return mc
 
@@ -707,7 +720,8 @@ def _guess_tuple(guess):
 
 
 def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30, guess=None,
-                 limits=True, max_iter=300, tol=1e-6, time_limit=None, mc_guess=None):
+                 limits=True, max_iter=300, tol=1e-6, time_limit=None, mc_guess=None,
+                 start_velocity=None):
     """
     Solve the optimal-control problem coarsely by trapezoidal collocation and IPOPT.
 
@@ -750,6 +764,8 @@ def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30,
     mc_guess : array_like, shape (n,), optional
         Start masses of the balanced mode (default: the best masses for the guess's motion,
         or those of a CoarseSolution guess).
+    start_velocity : array_like, shape (3,), optional
+        X_dot(0), m/s (default: rest).
 
     Returns
     -------
@@ -765,7 +781,7 @@ def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30,
     tf = float(final_time)
     if not math.isfinite(tf) or tf <= 0.0:
         raise ValueError(f'final_time must be finite and > 0 s, got {final_time}')
-    task = _Task(robot, start, goal, mc_fixed, intervals, limits)
+    task = _Task(robot, start, goal, mc_fixed, intervals, limits, start_velocity)
     deadline = None if time_limit is None else t_start + float(time_limit)
     result = _solve(task, tf, guess, mc_guess, max_iter, tol, deadline)
     result.solve_time_ms = (time.perf_counter() - t_start) * 1e3
@@ -786,7 +802,7 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
     key = task.key()
     lay = _problem(*key)[0]
     p = np.concatenate([task.theta, [tf]])
-    bounds = task.bounds(lay)
+    bounds = task.bounds(lay, tf=tf)
     if guess is not None:
         motion, guess_mc = _guess_tuple(guess)
         mc0 = _mass_start(task, tf, mc_guess if mc_guess is not None else guess_mc)
@@ -837,7 +853,7 @@ def _solve(task, tf, guess, mc_guess, max_iter, tol, deadline):
         tau_n = x_e[:lay.n_traj].reshape(lay.m, lay.per_node)[:, 9:]
         cost = float(np.sum(trapezoid_weights(lay.m) * np.sum(tau_n ** 2, axis=1)))
         weight = ELASTIC_COST_WEIGHT / max(cost, 1e-6)
-        elastic = attempt('least violation', key_e, x_e, task.bounds(lay_e),
+        elastic = attempt('least violation', key_e, x_e, task.bounds(lay_e, tf=tf),
                           params=np.append(p, weight))
         if not elastic.converged:
             if elastic.status == 'time_limit':

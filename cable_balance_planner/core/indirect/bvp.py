@@ -101,16 +101,19 @@ class _BudgetExceeded(Exception):
     """Raised inside the BVP right-hand side when the time budget is spent."""
 
 
-def boundary_conditions(ya, yb, start, goal, free):
+def boundary_conditions(ya, yb, ends, free):
     """
-    Residuals of eqs. (29) and (37): rest at start and goal, mu(0) = 0, mu_free(tf) = 0.
+    Residuals of eqs. (29) and (37): the ends of the move, mu(0) = 0, mu_free(tf) = 0.
+
+    X(0) = start, X_dot(0) = start_velocity (the paper: 0), X(tf) = goal, X_dot(tf) = 0.
 
     Returns
     -------
     ndarray, shape (12 + n + k,) with k = free.sum()
 
     """
-    return np.concatenate([ya[0:3] - start, ya[3:6], yb[0:3] - goal, yb[3:6],
+    return np.concatenate([ya[0:3] - ends.start, ya[3:6] - ends.start_velocity,
+                           yb[0:3] - ends.goal, yb[3:6],
                            ya[N_CORE:], yb[N_CORE:][free]])
 
 
@@ -150,7 +153,7 @@ def state_scale(y):
     return S
 
 
-def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_nodes=None):
+def solve_fixed_set(system, ends, t, y, mc, free, options, deadline, max_nodes=None):
     """
     Solve the BVP once with mc[free] unknown and mc[~free] held at their values.
 
@@ -158,8 +161,8 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
     ----------
     system : CanonicalSystem
         The canonical equations and their Jacobians.
-    start, goal : ndarray, shape (3,)
-        Rest positions at the ends of the motion.
+    ends : Ends
+        Boundary conditions of the move (start, start velocity, goal).
     t : ndarray, shape (m,)
         Initial mesh on [0, tf].
     y : ndarray, shape (12 + n, m)
@@ -212,7 +215,7 @@ def solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline, max_
     dbc.append(np.zeros((system.n_y + k, k)))
 
     def bc(ya, yb, p=None):
-        return boundary_conditions(S * ya, S * yb, start, goal, free) / bc_rows
+        return boundary_conditions(S * ya, S * yb, ends, free) / bc_rows
 
     def bc_jac(ya, yb, p=None):
         return dbc if k else dbc[:2]
@@ -260,7 +263,7 @@ def mass_kkt(mc, dJ_dmc, mc_max, tol):
             & (low | high | (np.abs(dJ_dmc) <= tol)))
 
 
-def active_set(system, start, goal, t, y, mc, free, options, deadline, *, balanced,
+def active_set(system, ends, t, y, mc, free, options, deadline, *, balanced,
                mc_max=np.inf, max_nodes=None):
     """
     Solve the BVP from a guess and, in balanced mode, settle the counterweight bounds.
@@ -279,7 +282,7 @@ def active_set(system, start, goal, t, y, mc, free, options, deadline, *, balanc
     free = np.asarray(free, dtype=bool).copy()
     iterations = 0
     for _ in range(options.max_active_set_iterations if balanced else 1):
-        result = solve_fixed_set(system, start, goal, t, y, mc, free, options, deadline,
+        result = solve_fixed_set(system, ends, t, y, mc, free, options, deadline,
                                  max_nodes=max_nodes)
         iterations += result.iterations
         result.iterations = iterations

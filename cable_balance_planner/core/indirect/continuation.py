@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 
 from .bvp import active_set, budget_message, BVPSolution, solve_fixed_set
 from .exact import floor_holds, solve_exact
-from .guess import best_counterweights, initial_guess, minimum_jerk, rescale_time
+from .guess import best_counterweights, initial_guess, reference_motion, rescale_time
 from .limits import ConstrainedSystem
 from .pmp import N_CORE
 from ..result import objective
@@ -49,7 +49,7 @@ BARRIER_BISECTIONS = 3
 DELTA_FRACTION = 0.1
 
 
-def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed=None,
+def solve_balancing(system, model, ends, final_time, options, *, mc_fixed=None,
                     mc_max=np.inf, deadline=None):
     """
     Solve the optimal-control problem in fixed or balanced mode, robustly.
@@ -67,8 +67,8 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
         The canonical equations and their Jacobians.
     model : RobotModel
         The robot's dynamics, for the initial guess.
-    start, goal : ndarray, shape (3,)
-        Rest positions at the ends of the motion.
+    ends : Ends
+        Boundary conditions of the move (start, start velocity, goal).
     final_time : float
         Motion time tf.
     options : SolverOptions
@@ -95,12 +95,12 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
     def from_guess(tf, max_nodes=attempt_nodes):
         t = np.linspace(0.0, tf, options.initial_nodes)
         if balanced:
-            mc, at_bound = best_counterweights(model, *minimum_jerk(start, goal, tf, t), t,
+            mc, at_bound = best_counterweights(model, *reference_motion(ends, tf, t), t,
                                                mc_max)
         else:
             mc, at_bound = np.asarray(mc_fixed, dtype=float), np.ones(system.n_cables, bool)
-        y = initial_guess(system, model, start, goal, tf, mc, t)
-        return active_set(system, start, goal, t, y, mc, ~at_bound, options, deadline,
+        y = initial_guess(system, model, ends, tf, mc, t)
+        return active_set(system, ends, t, y, mc, ~at_bound, options, deadline,
                           balanced=balanced, mc_max=mc_max, max_nodes=max_nodes)
 
     def by_time_continuation(ladder):
@@ -109,7 +109,7 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
             if result.status != 'success':
                 break
             t, y = rescale_time(result.sol, fraction * final_time)
-            step = active_set(system, start, goal, t, y, result.mc, result.free, options,
+            step = active_set(system, ends, t, y, result.mc, result.free, options,
                               deadline, balanced=balanced, mc_max=mc_max,
                               max_nodes=attempt_nodes)
             step.iterations += result.iterations
@@ -118,7 +118,7 @@ def solve_balancing(system, model, start, goal, final_time, options, *, mc_fixed
 
     attempts = [from_guess]
     if balanced:
-        attempts.append(lambda: descend_masses(system, model, start, goal, final_time,
+        attempts.append(lambda: descend_masses(system, model, ends, final_time,
                                                options, deadline, mc_max, attempt_nodes))
     attempts += [lambda ladder=ladder: by_time_continuation(ladder)
                  for ladder in CONTINUATION_LADDERS]
@@ -149,7 +149,7 @@ class _DescentFailed(Exception):
         self.result = result
 
 
-def descend_masses(system, model, start, goal, final_time, options, deadline, mc_max,
+def descend_masses(system, model, ends, final_time, options, deadline, mc_max,
                    max_nodes):
     """
     Find the balanced optimum by minimising J(mc) over fixed-mode solves, then polish it.
@@ -167,8 +167,8 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
         The canonical equations and their Jacobians.
     model : RobotModel
         The robot's dynamics, for the initial guess.
-    start, goal : ndarray, shape (3,)
-        Rest positions at the ends of the motion.
+    ends : Ends
+        Boundary conditions of the move (start, start velocity, goal).
     final_time : float
         Motion time tf.
     options : SolverOptions
@@ -187,7 +187,7 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
     """
     n = system.n_cables
     t = np.linspace(0.0, final_time, options.initial_nodes)
-    mc0, _ = best_counterweights(model, *minimum_jerk(start, goal, final_time, t), t, mc_max)
+    mc0, _ = best_counterweights(model, *reference_motion(ends, final_time, t), t, mc_max)
     # the descent only has to bring the masses near the optimum: coarser solves suffice
     coarse = replace(options, tol=max(options.tol, DESCENT_TOL))
     # the first fixed-mode solve may need the continuations of solve_balancing itself
@@ -195,14 +195,14 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
     if remaining <= 0.0:
         return BVPSolution('time_budget', budget_message(options), None, mc0,
                            np.zeros(n, bool), 0, 0)
-    first = solve_balancing(system, model, start, goal, final_time,
+    first = solve_balancing(system, model, ends, final_time,
                             replace(coarse, time_budget=remaining), mc_fixed=mc0)
     if first.status != 'success':
         return first
     last = {'t': first.sol.x, 'y': first.sol.y, 'iterations': first.iterations}
 
     def J_and_gradient(mc):
-        result = solve_fixed_set(system, start, goal, last['t'], last['y'], mc,
+        result = solve_fixed_set(system, ends, last['t'], last['y'], mc,
                                  np.zeros(n, bool), coarse, deadline, max_nodes=max_nodes)
         last['iterations'] += result.iterations
         if result.status == 'success':
@@ -226,14 +226,14 @@ def descend_masses(system, model, start, goal, final_time, options, deadline, mc
         failure.result.iterations = last['iterations']
         return failure.result
     mc = np.clip(found.x, 0.0, mc_max)
-    result = active_set(system, start, goal, last['t'], last['y'], mc,
+    result = active_set(system, ends, last['t'], last['y'], mc,
                         (mc > 0.0) & (mc < mc_max), options, deadline, balanced=True,
                         mc_max=mc_max, max_nodes=max_nodes)
     result.iterations += last['iterations']
     return result
 
 
-def solve_with_limits(robot, start, goal, final_time, options, deadline, J_ref, guess, *,
+def solve_with_limits(robot, ends, final_time, options, deadline, J_ref, guess, *,
                       mc_fixed=None, mc_max=np.inf, delta_fraction=DELTA_FRACTION,
                       ladder=BARRIER_LADDER):
     """
@@ -251,8 +251,8 @@ def solve_with_limits(robot, start, goal, final_time, options, deadline, J_ref, 
     ----------
     robot : RobotParameters
         With at least one finite limit.
-    start, goal : ndarray, shape (3,)
-        Rest positions at the ends of the motion.
+    ends : Ends
+        Boundary conditions of the move (start, start velocity, goal).
     final_time : float
         Motion time tf.
     options : SolverOptions
@@ -291,7 +291,7 @@ def solve_with_limits(robot, start, goal, final_time, options, deadline, J_ref, 
 
     def step(eps):
         system = system_at(eps)
-        result = active_set(system, start, goal, state['t'], state['y'], state['mc'],
+        result = active_set(system, ends, state['t'], state['y'], state['mc'],
                             state['free'], options, deadline, balanced=balanced,
                             mc_max=mc_max, max_nodes=attempt_nodes)
         state['iterations'] += result.iterations
@@ -311,7 +311,7 @@ def solve_with_limits(robot, start, goal, final_time, options, deadline, J_ref, 
         return excess <= BARRIER_ACCURACY * abs(J1) or state['eps'] == ladder[-1]
 
     # the exact law: first from the guess, else from the first barrier step
-    polished = _exact_polish(robot, start, goal, state, options, deadline, balanced, mc_max,
+    polished = _exact_polish(robot, ends, state, options, deadline, balanced, mc_max,
                              attempt_nodes, system_at(ladder[0]))
     if polished is not None:
         return polished
@@ -321,7 +321,7 @@ def solve_with_limits(robot, start, goal, final_time, options, deadline, J_ref, 
         if result.status in ('success', 'time_budget'):
             break
     if result.status == 'success':
-        polished = _exact_polish(robot, start, goal, state, options, deadline, balanced,
+        polished = _exact_polish(robot, ends, state, options, deadline, balanced,
                                  mc_max, attempt_nodes, system)
         if polished is not None:
             return polished
@@ -349,7 +349,7 @@ def solve_with_limits(robot, start, goal, final_time, options, deadline, J_ref, 
     return result, system
 
 
-def _exact_polish(robot, start, goal, state, options, deadline, balanced, mc_max, max_nodes,
+def _exact_polish(robot, ends, state, options, deadline, balanced, mc_max, max_nodes,
                   barrier):
     """
     Solve with the exact control law from the last solution (`state`).
@@ -360,7 +360,7 @@ def _exact_polish(robot, start, goal, state, options, deadline, balanced, mc_max
         None when the exact law did not converge (the barrier continuation goes on).
 
     """
-    result, system = solve_exact(robot, start, goal, state['t'], state['y'], state['mc'],
+    result, system = solve_exact(robot, ends, state['t'], state['y'], state['mc'],
                                  state['free'], options, deadline, balanced=balanced,
                                  mc_max=mc_max, max_nodes=max_nodes, weight=barrier.weight,
                                  delta=barrier.delta)

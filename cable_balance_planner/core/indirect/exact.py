@@ -79,7 +79,7 @@ def floor_holds(robot, bvp):
     return bool(np.min(z) >= robot.min_height - VIOLATION_TOL)
 
 
-def solve_exact(robot, start, goal, t, y, mc, free, options, deadline, *, balanced,
+def solve_exact(robot, ends, t, y, mc, free, options, deadline, *, balanced,
                 mc_max, max_nodes, weight, delta):
     """
     Solve the BVP with the exact law of the limits from a guess.
@@ -88,8 +88,8 @@ def solve_exact(robot, start, goal, t, y, mc, free, options, deadline, *, balanc
     ----------
     robot : RobotParameters
         With at least one finite limit.
-    start, goal : ndarray, shape (3,)
-        Rest positions at the ends of the motion.
+    ends : Ends
+        Boundary conditions of the move (start, start velocity, goal).
     t : ndarray, shape (m,)
         Mesh of the guess.
     y : ndarray, shape (12 + n, m)
@@ -119,7 +119,7 @@ def solve_exact(robot, start, goal, t, y, mc, free, options, deadline, *, balanc
     system = ConstrainedSystem(robot, weight, delta, exact=True, final_time=t[-1])
 
     def solve(t, y, mc, free, opts):
-        return active_set(system, start, goal, t, y, mc, free, opts, deadline,
+        return active_set(system, ends, t, y, mc, free, opts, deadline,
                           balanced=balanced, mc_max=mc_max, max_nodes=max_nodes)
 
     if options.tol >= LOOSE_TOL:

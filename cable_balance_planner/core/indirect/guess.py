@@ -1,9 +1,10 @@
 """
 Initial guesses of the boundary value problem, eqs. (24)-(27) read backwards.
 
-`minimum_jerk` gives a rest-to-rest motion; `best_counterweights` the masses that suit it
-best; `initial_guess` turns a motion into states, co-states and mu (torques by inverse
-dynamics, psi_2 through the inverse control law, psi_1 from the psi_2 equation);
+`minimum_jerk` gives the motion of the guess (rest-to-rest, or from a start velocity);
+`best_counterweights` the masses that suit it best; `initial_guess` turns a motion into
+states, co-states and mu (torques by inverse dynamics, psi_2 through the inverse control
+law, psi_1 from the psi_2 equation);
 `rescale_time` stretches a solution of another motion time into a continuation guess.
 """
 
@@ -18,18 +19,24 @@ from .pmp import N_CORE
 MASS_BOUND_TOL = 1e-6
 
 
-def minimum_jerk(start, goal, final_time, t):
+def minimum_jerk(start, goal, final_time, t, start_velocity=None):
     """
-    Minimum-jerk motion between rest points, the motion of the initial guess.
+    Minimum-jerk motion to a rest point, the motion of the initial guess.
+
+    The quintic with X(0) = start, X_dot(0) = v_0, X_ddot(0) = 0 and rest at the goal:
+    X(s) = start + v_0 tf s + D (10 s^3 - 15 s^4 + 6 s^5) + v_0 tf (4 s^3 - 7 s^4 + 3 s^5),
+    s = t / tf, D = goal - start - v_0 tf (for v_0 = 0 the rest-to-rest minimum-jerk motion).
 
     Parameters
     ----------
     start, goal : ndarray, shape (3,)
-        Rest positions at t = 0 and t = final_time.
+        Positions at t = 0 and t = final_time (at rest there).
     final_time : float
         Motion time tf.
     t : ndarray, shape (m,)
         Times in [0, tf].
+    start_velocity : ndarray, shape (3,), optional
+        Velocity at t = 0 (default: rest).
 
     Returns
     -------
@@ -41,7 +48,18 @@ def minimum_jerk(start, goal, final_time, t):
     X = start[:, None] + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
     X_dot = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / final_time
     X_ddot = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / final_time ** 2
+    if start_velocity is not None and np.any(start_velocity):
+        w = np.asarray(start_velocity, dtype=float)[:, None] * final_time
+        # the v_0 terms of the quintic: w (s - 6 s^3 + 8 s^4 - 3 s^5), w = v_0 tf
+        X = X + w * (s - 6 * s ** 3 + 8 * s ** 4 - 3 * s ** 5)
+        X_dot = X_dot + w * (1 - 18 * s ** 2 + 32 * s ** 3 - 15 * s ** 4) / final_time
+        X_ddot = X_ddot + w * (-36 * s + 96 * s ** 2 - 60 * s ** 3) / final_time ** 2
     return X, X_dot, X_ddot
+
+
+def reference_motion(ends, final_time, t):
+    """Return `minimum_jerk` between the boundary conditions `ends` (an Ends)."""
+    return minimum_jerk(ends.start, ends.goal, final_time, t, ends.start_velocity)
 
 
 def best_counterweights(model, X, X_dot, X_ddot, t, mc_max):
@@ -68,7 +86,7 @@ def best_counterweights(model, X, X_dot, X_ddot, t, mc_max):
     return res.x, res.active_mask != 0
 
 
-def unbalanced_effort(model, start, goal, final_time, nodes=101):
+def unbalanced_effort(model, ends, final_time, nodes=101):
     """
     J (eq. 32) of the minimum-jerk motion without counterweights: the effort's scale.
 
@@ -76,13 +94,13 @@ def unbalanced_effort(model, start, goal, final_time, nodes=101):
     trapezoidal rule on `nodes` uniform nodes, (N m)^2 s.
     """
     t = np.linspace(0.0, final_time, nodes)
-    tau = model.inverse_dynamics(*minimum_jerk(start, goal, final_time, t),
+    tau = model.inverse_dynamics(*reference_motion(ends, final_time, t),
                                  np.zeros(model.robot.n_cables))
     power = np.sum(tau ** 2, axis=0)
     return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
 
 
-def initial_guess(system, model, start, goal, final_time, mc, t):
+def initial_guess(system, model, ends, final_time, mc, t):
     """
     Build the initial guess of y on the mesh t from the minimum-jerk motion.
 
@@ -95,7 +113,7 @@ def initial_guess(system, model, start, goal, final_time, mc, t):
     ndarray, shape (12 + n, m)
 
     """
-    X, X_dot, X_ddot = minimum_jerk(start, goal, final_time, t)
+    X, X_dot, X_ddot = reference_motion(ends, final_time, t)
     tau = model.inverse_dynamics(X, X_dot, X_ddot, mc)
     psi_2 = system.costates_from_torques(X, tau, mc)
     y = np.zeros((system.n_y, t.size))

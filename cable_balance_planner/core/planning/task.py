@@ -30,7 +30,8 @@ import time
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from .planner import check_request, plan
+from .pipeline import plan
+from .problem import check_request
 from ..indirect.bvp import SolverOptions
 from ..indirect.pmp import CanonicalSystem
 from ..model.robot import paper_robot
@@ -782,9 +783,9 @@ def plan_task(waypoints, times, *, mode='balanced', counterweights=None, robot=N
 
 
 def _check_masses(robot, mode, counterweights, move):
-    """Check the masses of a task once, as `plan` checks them (`planner.check_request`)."""
+    """Check the masses of a task once, as `plan` checks them (`problem.check_request`)."""
     return check_request(robot, move.start, move.goal, move.final_time, mode,
-                         counterweights)[3]
+                         counterweights)[2]
 
 
 def solve_task(solver, mode, mc=None, *, compare=True, cycle=False):

@@ -1,0 +1,254 @@
+"""
+`plan`: the one-shot entry point of the ROS-free core, and the order of its stages.
+
+A request becomes a `Problem` (`problem.check_request`, `problem.build_problem`) with a
+`Budget`; `solve_plan` finds an extremal within the limits (`solve_extremal`, running the
+stages that `extremal_stages` lists) and checks that it is a minimum worth reporting
+(`check_optimality`); `compare_unbalanced` solves the same task without counterweights.
+"""
+
+from dataclasses import replace
+import time
+
+import numpy as np
+
+from . import stages
+from .outcome import failure
+from .problem import Budget, build_problem, check_request, make_options
+from ..indirect.bvp import budget_message
+from ..limit_check import violation_message
+from ..model.robot import paper_robot
+
+
+def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot=None,
+         compare=True, start_velocity=None, **solver_options):
+    """
+    Plan an optimal point-to-point motion, with optimal counterweights in balanced mode.
+
+    Minimises J = integral_0^tf sum(tau_i^2) dt (eq. 32) from `start` (at rest, or moving
+    at `start_velocity`) to rest at `goal` by the indirect method (eqs. 23-37), keeping the
+    robot's limits (cable tensions within [T_min, T_max], torques within +-tau_max,
+    z >= min_height) along the whole motion.
+
+    Parameters
+    ----------
+    start, goal : array_like, shape (3,)
+        End-effector positions, m.
+    final_time : float
+        Motion time tf, s.
+    mode : {'balanced', 'fixed'}
+        'balanced': the counterweights are optimised within 0 <= mc_i <= mc_max.
+        'fixed': they are `counterweights` (default zeros: the unbalanced robot).
+    counterweights : array_like, shape (n,), optional
+        kg, fixed mode only.
+    robot : RobotParameters, optional
+        Default: the paper's robot (Table 1) with the default limits.
+    compare : bool
+        Also solve the same task unbalanced (all mc = 0, same limits) for
+        `objective_unbalanced`, within what is left of the time budget.
+    start_velocity : array_like, shape (3,), optional
+        X_dot(0), m/s (default: rest). A plan from a moving start (a new goal received
+        during a motion) ends at rest at `goal`.
+    **solver_options
+        Fields of `SolverOptions` (tol, bc_tol, max_nodes, initial_nodes, time_budget, ...).
+
+    Returns
+    -------
+    PlanResult
+        ``success`` False with a ``status`` word ('infeasible' when no motion keeps the
+        limits) and ``message`` if the solver failed.
+
+    Raises
+    ------
+    ValueError
+        For a malformed request: a point outside the workspace, tf <= 0, NaN, a vector of
+        the wrong length, an unknown option.
+
+    """
+    t0 = time.perf_counter()
+    robot = paper_robot() if robot is None else robot
+    options = make_options(solver_options)
+    ends, final_time, mc = check_request(robot, start, goal, final_time, mode,
+                                         counterweights, start_velocity)
+    problem = build_problem(robot, ends, final_time, mode, mc, options)
+    # the budget starts once the compiled model is loaded (its one-time build excluded)
+    budget = Budget.of(options.time_budget)
+    result = solve_plan(problem, budget)
+    if compare and result.success:
+        t1 = time.perf_counter()
+        compare_unbalanced(result, options, budget.deadline, problem)
+        result.compare_time_ms = (time.perf_counter() - t1) * 1e3
+    result.solve_time_ms = (time.perf_counter() - t0) * 1e3
+    return result
+
+
+def compare_unbalanced(result, options, deadline=None, problem=None):
+    """
+    Set ``result.objective_unbalanced``: J of the same task with all counterweights zero.
+
+    The comparison keeps the same limits; if no unbalanced motion keeps them,
+    ``objective_unbalanced`` stays None and ``unbalanced_status`` says why.
+
+    Parameters
+    ----------
+    result : PlanResult
+        A successful plan.
+    options : SolverOptions
+        Options of the reference solve.
+    deadline : float, optional
+        time.perf_counter() value at which the comparison gives up; default now +
+        ``options.time_budget``.
+    problem : Problem, optional
+        The plan's problem (its models are reused); default built from the result.
+
+    Returns
+    -------
+    PlanResult
+        The unbalanced plan (`result` itself if it is one).
+
+    """
+    if result.mode == 'fixed' and not np.any(result.counterweights):
+        result.objective_unbalanced = result.objective
+        result.unbalanced_status = result.status
+        return result
+    robot = result.robot
+    if deadline is None:
+        deadline = time.perf_counter() + options.time_budget
+    if problem is None:
+        ends, _, _ = check_request(robot, result.start, result.goal, result.final_time,
+                                   'fixed', None, getattr(result, 'start_velocity', None))
+        problem = build_problem(robot, ends, result.final_time, 'fixed', None, options)
+    reference = solve_plan(replace(problem, options=options).fixed(np.zeros(robot.n_cables)),
+                           Budget(deadline), fastest=False)
+    result.unbalanced_status = reference.status
+    if reference.success:
+        result.objective_unbalanced = reference.objective
+    return reference
+
+
+def solve_plan(problem, budget, *, fastest=True):
+    """
+    Solve one checked problem within the limits of its robot; return a PlanResult.
+
+    `solve_extremal` finds an extremal within the limits; `check_optimality` then makes
+    sure that it is a minimum worth reporting (and replaces it when it is not). `fastest`:
+    an infeasible request also gets its fastest feasible motion time.
+    """
+    result = solve_extremal(problem, budget, fastest=fastest)
+    if not result.success:
+        return result
+    return check_optimality(result, problem, budget)
+
+
+def extremal_stages(problem):
+    """
+    Return the stages of `solve_extremal` in the order they run for `problem`.
+
+    The fast path first; then the limits from its optimum (when it broke them a little)
+    and the globalisation from a coarse direct solve. Slow balanced moves of more than
+    three cables run the globalisation before the limits from the optimum: the limits
+    change their balancing masses entirely (J 1e-11 -> 5e-2 at the unconstrained ones).
+    """
+    late = problem.balanced and problem.robot.n_cables > 3 and problem.slow
+    if late:
+        return (stages.unconstrained, *stages.GLOBALISATION, stages.limits_from_optimum)
+    return (stages.unconstrained, stages.limits_from_optimum, *stages.GLOBALISATION)
+
+
+def solve_extremal(problem, budget, *, fastest=True):
+    """
+    Find an extremal of one checked problem within the limits; return a PlanResult.
+
+    Runs the stages of `extremal_stages` (module `stages`) until one gives the answer; a
+    failure's message lists every stage tried and how it ended.
+    """
+    if problem.mc is None and problem.robot.counterweight_max <= 0.0:
+        # counterweight_max 0: balanced mode with every mass held at its (only) value
+        problem = replace(problem, mc=np.zeros(problem.robot.n_cables))
+    progress = stages.Progress(fastest=fastest, solve=solve_extremal)
+    answer = stages.run_stages(extremal_stages(problem), problem, budget, progress)
+    if answer is not None:
+        return answer
+    tried = progress.tried
+    failed = progress.constrained or progress.unconstrained
+    if budget.spent():
+        return failure(failed, 'time_budget', budget_message(problem.options), tried)
+    if progress.violation is not None:
+        return failure(failed, 'limits', f'no plan within the limits was found '
+                       f'({failed.message}); the unconstrained optimum: '
+                       f'{violation_message(progress.violation)}', tried)
+    if failed.status == 'time_budget':
+        # a share of the budget ran out, then the coarse solve failed too
+        return failure(failed, 'no_convergence', 'neither the indirect method nor the '
+                       'coarse direct solve converged', tried)
+    return failure(failed, failed.status, failed.message, tried)
+
+
+def check_optimality(result, problem, budget):
+    """
+    Check that a successful plan is a minimum, not only an extremal; keep the best found.
+
+    The indirect method finds extremals. Where several are known to exist (more than three
+    cables, or motions slower than ``heuristics.hard_motion_time``, where J(mc) has several
+    minima), two independent checks run before ``success``:
+
+    - balanced mode: the fixed-mode optimum at the returned masses must not be lower (else
+      the trajectory is not even a minimum for its own masses); a lower one restarts the
+      balanced solve from it;
+    - the coarse direct solve (multi-started in the masses) must not find a lower J
+      beyond its discretisation error (``heuristics.coarse_margin``); a lower one restarts
+      the indirect method from it.
+
+    The outcome is in ``result.optimality_check``: what was checked, the objectives found,
+    and whether the answer was replaced. A balanced plan already within the objective
+    floor (`outcome.at_floor`) needs neither check: no plan is lower by more than the floor.
+    """
+    h = problem.heuristics
+    if result.optimality_check.get('level') == 'objective_floor':
+        return result       # within the floor of the bound J >= 0: no better plan exists
+    hard = problem.robot.n_cables > 3 or result.final_time > h.hard_motion_time
+    if not hard:
+        result.optimality_check = {'level': 'extremal', 'checks': [], 'replaced': False,
+                                   'note': 'minimality checks run for n > 3 cables or '
+                                           f'tf > {h.hard_motion_time:g} s'}
+        return result
+    best, checks = result, []
+    tolerance = h.minimality_tol * max(abs(result.objective), 1e-12)
+    if result.mode == 'balanced' and not budget.spent():
+        fixed = solve_extremal(problem.fixed(result.counterweights), budget, fastest=False)
+        # no fixed-mode plan found (the budget ran out, or no convergence): not checked
+        passed = bool(fixed.objective >= result.objective - tolerance) if fixed.success \
+            else None
+        checks.append({'check': 'fixed-mode optimum at the returned masses',
+                       'objective': fixed.objective if fixed.success else None,
+                       'passed': passed,
+                       **({} if fixed.success else {'note': fixed.message[:120]})})
+        if passed is False:
+            best = _better(best, stages.rebalance(fixed, problem, budget), h)
+    if not budget.spent():
+        coarse = result.coarse_solution     # the one the plan started from, if any
+        if coarse is None:
+            coarse = stages.coarse_solve(problem, budget)
+        passed = (None if not coarse.success
+                  else bool(coarse.objective >= best.objective * (1.0 - h.coarse_margin)))
+        checks.append({'check': 'coarse direct solve (multi-start in the masses)',
+                       'objective': coarse.objective if coarse.success else None,
+                       'passed': passed,
+                       **({} if coarse.success else {'note': coarse.message[:120]})})
+        if passed is False:
+            best = _better(best, stages.globalise(problem, budget, coarse=coarse,
+                                                  fastest=False, solve=solve_extremal), h)
+    else:
+        checks.append({'check': 'coarse direct solve', 'passed': None,
+                       'note': 'no time left in the budget'})
+    best.optimality_check = {'level': 'checked', 'checks': checks,
+                             'replaced': best is not result}
+    return best
+
+
+def _better(current, candidate, heuristics):
+    """Return the candidate if it is a successful plan with a clearly lower J, else current."""
+    if candidate is not None and candidate.success and (
+            candidate.objective < current.objective * (1.0 - heuristics.minimality_tol)):
+        return candidate
+    return current
