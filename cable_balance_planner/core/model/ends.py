@@ -39,5 +39,5 @@ class Ends:
 
     @property
     def at_rest(self):
-        """True when the move starts at rest (the paper's rest-to-rest problem)."""
+        """Return whether the move starts at rest (the paper's rest-to-rest problem)."""
         return not np.any(self.start_velocity)

@@ -166,12 +166,12 @@ class Problem:
 
     @property
     def balanced(self):
-        """True when the masses are unknowns of the problem."""
+        """Return whether the masses are unknowns of the problem (balanced mode)."""
         return self.mc is None
 
     @property
     def slow(self):
-        """True for motions slower than ``heuristics.slow_motion_time``."""
+        """Return whether the motion is slower than ``heuristics.slow_motion_time``."""
         return self.final_time > self.heuristics.slow_motion_time
 
     def fixed(self, mc):
