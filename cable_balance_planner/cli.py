@@ -35,6 +35,9 @@ def build_parser():
                    help='goal position of the end effector, m')
     p.add_argument('--final-time', type=float, metavar='TF',
                    help='motion time tf, s (required unless --fastest)')
+    p.add_argument('--start-velocity', nargs=3, type=float, metavar=('VX', 'VY', 'VZ'),
+                   help='velocity of the end effector at the start, m/s (default: at rest); '
+                        'the motion ends at rest at the goal')
     p.add_argument('--fastest', action='store_true',
                    help='print the fastest motion time tf for which a plan within all limits '
                         'exists (to 1 ms), instead of planning')
@@ -79,10 +82,13 @@ def main(argv=None):
         if args.samples < 2:
             raise ValueError(f'--samples must be >= 2, got {args.samples}')
         if args.fastest:
+            if args.start_velocity is not None and any(args.start_velocity):
+                raise ValueError('--fastest plans from rest: no --start-velocity')
             return print_fastest(args, mode, counterweights, config)
         result = plan(args.start, args.goal, args.final_time, mode=mode,
                       counterweights=counterweights, robot=config.robot,
-                      compare=not args.no_compare, **config.options.__dict__)
+                      compare=not args.no_compare, start_velocity=args.start_velocity,
+                      **config.options.__dict__)
     except ValueError as error:
         print(f'cable-balance-plan: error: {error}', file=sys.stderr)
         return 2
@@ -143,7 +149,8 @@ def write_plots(out_dir, result, config):
     for mode, name in (('fixed', 'unbalanced'), ('balanced', 'balanced')):
         if name not in plans:
             plans[name] = plan(result.start, result.goal, result.final_time, mode=mode,
-                               robot=config.robot, compare=False, **config.options.__dict__)
+                               robot=config.robot, compare=False,
+                               start_velocity=result.start_velocity, **config.options.__dict__)
         if not plans[name].success:
             print(f'cable-balance-plan: error: no figures: the {name} plan failed '
                   f'({plans[name].status}): {plans[name].message}', file=sys.stderr)

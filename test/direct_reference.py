@@ -720,13 +720,31 @@ def _build_collocation(n, n_int, tol, max_iter):
     return {'solver': solver, 'inv': inv, 'check': check}
 
 
-def _minimum_jerk(start, goal, t, tf):
-    """Return position, velocity and acceleration ``(3, len(t))`` of the minimum-jerk move."""
+def _minimum_jerk(start, goal, t, tf, v0=None):
+    """
+    Return position, velocity and acceleration ``(3, len(t))`` of the minimum-jerk move.
+
+    From rest, or from the velocity ``v0`` (zero acceleration at both ends, rest at the
+    goal): the quintic's coefficients solved here from its six end conditions.
+    """
     s = t / tf
-    d = (goal - start)[:, None]
-    pos = start[:, None] + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
-    vel = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / tf
-    acc = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / tf ** 2
+    if v0 is None or not np.any(v0):
+        d = (goal - start)[:, None]
+        pos = start[:, None] + d * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+        vel = d * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / tf
+        acc = d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / tf ** 2
+        return pos, vel, acc
+    x0, x1 = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
+    v = np.asarray(v0, dtype=float) * tf
+    # p(s) = x0 + v s + c3 s^3 + c4 s^4 + c5 s^5 with p(1) = x1, p'(1) = 0, p''(1) = 0
+    ends = np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]])
+    rhs = np.vstack([x1 - x0 - v, -v, np.zeros(3)])
+    c3, c4, c5 = np.linalg.solve(ends, rhs)
+    pos = (x0[:, None] + v[:, None] * s + c3[:, None] * s ** 3 + c4[:, None] * s ** 4
+           + c5[:, None] * s ** 5)
+    vel = (v[:, None] + 3 * c3[:, None] * s ** 2 + 4 * c4[:, None] * s ** 3
+           + 5 * c5[:, None] * s ** 4) / tf
+    acc = (6 * c3[:, None] * s + 12 * c4[:, None] * s ** 2 + 20 * c5[:, None] * s ** 3) / tf ** 2
     return pos, vel, acc
 
 
@@ -739,7 +757,7 @@ def _initial_path(case, t):
     """
     nodes = case.get('guess')
     if nodes is None:
-        return _minimum_jerk(case['start'], case['goal'], t, case['tf'])
+        return _minimum_jerk(case['start'], case['goal'], t, case['tf'], case['v0'])
     m = nodes.shape[1] - 1
     h = case['tf'] / m
     k = np.clip(np.floor(t / h).astype(int), 0, m - 1)
@@ -758,7 +776,7 @@ def _inverse_dynamics(inv, pos, vel, acc, mc, anchors, prm):
     return np.array(inv.map(pos.shape[1])(pos, vel, acc, mc, anchors, prm))
 
 
-def _initial_counterweights(inv, start, goal, tf, anchors, prm, lo, hi):
+def _initial_counterweights(inv, start, goal, tf, anchors, prm, lo, hi, v0=None):
     """
     Return bounded least-squares counterweights for the minimum-jerk move.
 
@@ -768,7 +786,7 @@ def _initial_counterweights(inv, start, goal, tf, anchors, prm, lo, hi):
     n = lo.size
     n_pts = 101
     t = np.linspace(0.0, tf, n_pts)
-    pos, vel, acc = _minimum_jerk(start, goal, t, tf)
+    pos, vel, acc = _minimum_jerk(start, goal, t, tf, v0)
     tau0 = _inverse_dynamics(inv, pos, vel, acc, np.zeros(n), anchors, prm)
     cols = []
     for i in range(n):
@@ -807,7 +825,7 @@ def _screen_counterweights(inv, case):
     """
     lo, hi = case['lo'], case['hi']
     starts = [_initial_counterweights(inv, case['start'], case['goal'], case['tf'],
-                                      case['anchors'], case['prm'], lo, hi)]
+                                      case['anchors'], case['prm'], lo, hi, case['v0'])]
     for value in (1.0, 0.0):
         cand = np.clip(np.full(lo.size, value), lo, hi)
         if all(np.abs(cand - s).max() > 1e-6 for s in starts):
@@ -827,15 +845,19 @@ def _screen_counterweights(inv, case):
     return best['counterweights'], best['nodes']
 
 
-def _boundary_bounds(w0, n, lo, hi, offset_end, start, goal):
-    """Return variable bounds: mc bounds and fixed boundary states (first 6 after mc)."""
+def _boundary_bounds(w0, n, lo, hi, offset_end, start, goal, start_rate):
+    """
+    Return variable bounds: mc bounds and fixed boundary states (first 6 after mc).
+
+    ``start_rate``: the start velocity in the NLP's units (rest at the goal).
+    """
     lbx = np.full(w0.size, -np.inf)
     ubx = np.full(w0.size, np.inf)
     lbx[:n] = lo
     ubx[:n] = hi
-    for i0, pos in ((n, start), (offset_end, goal)):
+    for i0, pos, rate in ((n, start, start_rate), (offset_end, goal, 0.0)):
         lbx[i0:i0 + 3] = ubx[i0:i0 + 3] = pos
-        lbx[i0 + 3:i0 + 6] = ubx[i0 + 3:i0 + 6] = 0.0
+        lbx[i0 + 3:i0 + 6] = ubx[i0 + 3:i0 + 6] = rate
     return lbx, ubx
 
 
@@ -870,7 +892,7 @@ def _shooting_bounds(prob, case, w0, delta):
     n, n_int = case['n'], case['n_int']
     lim = case['limits']
     lbx, ubx = _boundary_bounds(w0, n, case['lo'], case['hi'], n + 6 * n_int, case['start'],
-                                case['goal'])
+                                case['goal'], case['v0'])
     i_u = n + 6 * (n_int + 1)
     lbx[i_u:i_u + n * (n_int + 1)] = np.tile(-lim['max_torque'], n_int + 1)
     ubx[i_u:i_u + n * (n_int + 1)] = np.tile(lim['max_torque'], n_int + 1)
@@ -991,7 +1013,7 @@ def _run_collocation(prob, case):
     pos, vel, acc = _initial_path(case, t)
     w0 = np.concatenate([case['mc0'], np.vstack([pos, h * vel, h * h * acc]).T.ravel()])
     lbx, ubx = _boundary_bounds(w0, n, case['lo'], case['hi'], n + 9 * n_int, case['start'],
-                                case['goal'])
+                                case['goal'], h * case['v0'])
     solver = prob['solver']
     res = solver(x0=w0, p=case['p'], lbx=lbx, ubx=ubx)
     stats = solver.stats()
@@ -1039,7 +1061,7 @@ def _limit_vectors(n, min_tension, max_tension, max_torque, min_height):
 
 def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, mc_upper,
            n_intervals, tol, method, initial_counterweights, max_iter, substeps=None,
-           limits=None, previous=None, tf_range=None):
+           limits=None, previous=None, tf_range=None, start_velocity=None):
     """
     Implement :func:`solve_direct`.
 
@@ -1071,6 +1093,8 @@ def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, m
             'prm': np.asarray(params, dtype=float),
             'start': np.asarray(start, dtype=float).reshape(3),
             'goal': np.asarray(goal, dtype=float).reshape(3),
+            'v0': (np.zeros(3) if start_velocity is None
+                   else np.asarray(start_velocity, dtype=float).reshape(3)),
             'limits': limits, 'previous': previous, 'tf_range': tf_range}
     case['p'] = np.concatenate([case['anchors'], case['prm'], [tf]])
     if counterweights is None:
@@ -1122,7 +1146,7 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
                  counterweights=None, mc_lower=0.0, mc_upper=np.inf, n_intervals=60,
                  tol=1e-10, method='multiple_shooting', initial_counterweights=None,
                  max_iter=3000, min_tension=-np.inf, max_tension=np.inf, max_torque=np.inf,
-                 min_height=-np.inf, initial_guess=None):
+                 min_height=-np.inf, initial_guess=None, start_velocity=None):
     """
     Solve the minimum-effort point-to-point problem by a direct method.
 
@@ -1138,7 +1162,8 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
         End-effector mass ``m`` [kg], pulley radius ``r`` [m], pulley inertia ``j'``
         [kg m^2], viscous damping ``c`` [N m s] and gravity ``g`` [m/s^2].
     start, goal : array_like
-        End-effector positions at ``t = 0`` and ``t = final_time`` (rest to rest).
+        End-effector positions at ``t = 0`` and ``t = final_time`` (rest to rest, unless
+        ``start_velocity``).
     final_time : float
         Duration ``tf`` [s].
     counterweights : array_like or None, optional
@@ -1166,6 +1191,8 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
     initial_guess : DirectSolution or None, optional
         A previous multiple-shooting solution whose path, traversed in ``final_time``, and
         counterweights are the initial guess (skips the multi-start).
+    start_velocity : array_like or None, optional
+        ``(3,)`` end-effector velocity at ``t = 0`` [m/s] (None: rest).
 
     Returns
     -------
@@ -1183,10 +1210,11 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
     # with REMEMBER (the test session), the same problem asked again (another test module,
     # the same task) gets a copy of the first answer, which IPOPT would give again (its
     # ``solve_time_s`` is the first's; benchmarks that time the oracle leave it off)
-    key = _memo_key((*args, limits)) if REMEMBER and initial_guess is None else None
+    key = (_memo_key((*args, limits, start_velocity)) if REMEMBER and initial_guess is None
+           else None)
     if key in _SOLVED:
         return copy.deepcopy(_SOLVED[key])
-    sol = _solve(*args, limits=limits, previous=initial_guess)
+    sol = _solve(*args, limits=limits, previous=initial_guess, start_velocity=start_velocity)
     if key is not None:
         _SOLVED[key] = copy.deepcopy(sol)
     return sol

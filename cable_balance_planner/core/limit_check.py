@@ -145,11 +145,28 @@ def check_limits(robot, trajectory):
                 worst = {'limit': name, 'cable': None if cable is None else cable + 1,
                          't': float(t[k]), 'value': float(value), 'bound': float(limit),
                          'relative': values[k] / scale}
+    worst = _above_the_workspace(robot, t, X, worst)
     return LimitCheck(feasible=worst is None, worst=worst, active_limits=active,
                       max_abs_torque=np.max(np.abs(tau), axis=1),
                       min_tension_per_cable=np.min(T, axis=1),
                       max_tension_per_cable=np.max(T, axis=1),
                       min_height=float(np.min(X[2])))
+
+
+def _above_the_workspace(robot, t, X, worst):
+    """
+    Return the worst violation, counting a motion that rises out of the workspace.
+
+    The model holds below the anchors (`RobotParameters.workspace_top`); a plan that
+    starts moving upwards fast may rise above them, and is then no plan of this robot.
+    """
+    top = robot.workspace_top
+    k = int(np.argmax(X[2]))
+    margin = top - float(X[2, k])
+    if margin < -VIOLATION_TOL and (worst is None or margin < worst['relative']):
+        return {'limit': 'max_height', 'cable': None, 't': float(t[k]),
+                'value': float(X[2, k]), 'bound': top, 'relative': margin}
+    return worst
 
 
 def violation_message(worst):
@@ -168,5 +185,8 @@ def violation_message(worst):
     if w['limit'] == 'max_torque':
         return (f"pulley {w['cable']} would need {w['value']:.4g} N m at t = {w['t']:.3f} s "
                 f"with tau_max = {w['bound']:g} N m")
+    if w['limit'] == 'max_height':
+        return (f"the end effector would rise to z = {w['value']:.4g} m at t = {w['t']:.3f} s, "
+                f"above the workspace (z <= {w['bound']:g} m, below the anchors)")
     return (f"the end effector would reach z = {w['value']:.4g} m at t = {w['t']:.3f} s "
             f"with min_height = {w['bound']:g} m")

@@ -72,7 +72,10 @@ def to_json_dict(result, samples=101):
 def format_table(result):
     """Format a table like the paper's Tables 3-4: objectives, counterweights, tensions."""
     fmt = _vector
-    lines = [f'plan {fmt(result.start)} -> {fmt(result.goal)} m in {result.final_time:g} s, '
+    moving = np.any(result.start_velocity)
+    start = (f'{fmt(result.start)} m moving at {fmt(result.start_velocity)} m/s' if moving
+             else f'{fmt(result.start)}')
+    lines = [f'plan {start} -> {fmt(result.goal)} m in {result.final_time:g} s, '
              f'mode {result.mode}: {result.status}']
     if not result.success:
         lines.append(f'  {result.message}')

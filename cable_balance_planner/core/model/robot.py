@@ -191,6 +191,11 @@ class RobotParameters:
         """Return the initial cable lengths L0_i = ||P_i||, ndarray shape (n,) (eq. 5)."""
         return np.linalg.norm(self.P, axis=1)
 
+    @property
+    def workspace_top(self):
+        """Return the highest z of the workspace, m: below the lowest anchor (the model's)."""
+        return float(np.min(self.P[:, 2])) - WORKSPACE_MARGIN
+
     def check_position(self, X, name='position'):
         """
         Return X as a float array if it is a reachable end-effector position.

@@ -99,23 +99,21 @@ def search_fastest(problem, budget, result, solve=None):
     """
     Give an infeasible `result` its fastest feasible motion time, while `budget` lasts.
 
-    The coarse minimum-time estimate (a move from rest; from a moving start the requested
-    tf, known infeasible, is where the search starts upwards), then `bisect_fastest` with
-    the pipeline (`solve`, default `solve_extremal`), each trial with
-    ``heuristics.trial_share`` of what is left, to ``heuristics.fastest_tol``. The message
-    says how far that got.
+    The coarse minimum-time estimate, then `bisect_fastest` with the pipeline (`solve`,
+    default `solve_extremal`), each trial with ``heuristics.trial_share`` of what is left,
+    to ``heuristics.fastest_tol``. The message says how far that got. A move from a moving
+    start gets none: what it cannot follow is its start velocity, whatever its time.
     """
     solve = solve_extremal if solve is None else solve
     robot, h = problem.robot, problem.heuristics
-    if problem.ends.at_rest:
-        budget.extend(prepare_coarse(robot, h.coarse_intervals, minimum_time=True))
-        estimate = fastest_coarse_time(robot, problem.start, problem.goal, mc_fixed=problem.mc,
-                                       time_limit=budget.left())
-        if estimate.status != 'success':
-            return result
-        estimate = float(estimate.final_time)
-    else:
-        estimate = problem.final_time
+    if not problem.ends.at_rest:
+        return result
+    budget.extend(prepare_coarse(robot, h.coarse_intervals, minimum_time=True))
+    estimate = fastest_coarse_time(robot, problem.start, problem.goal, mc_fixed=problem.mc,
+                                   time_limit=budget.left())
+    if estimate.status != 'success':
+        return result
+    estimate = float(estimate.final_time)
 
     def feasible(tf):
         """True/False (no plan within its share); None once the budget is spent."""
@@ -128,8 +126,6 @@ def search_fastest(problem, budget, result, solve=None):
                             min_bracket=h.min_bracket)
     tol_ms = h.fastest_tol * 1e3
     if hi is None:
-        if not problem.ends.at_rest:
-            return result
         result.fastest_feasible_time = estimate
         result.message += ('; the fastest feasible motion time is about '
                            f'{estimate:.3f} s (a coarse estimate: no plan at it '
