@@ -165,8 +165,10 @@ def test_a_malformed_start_velocity_is_refused(v0, match):
 
 def test_a_start_velocity_that_no_motion_can_follow_is_infeasible():
     """
-    Rising at 3 m/s at 1.2 m: cables only pull, so it slows at g at most and would pass the
-    anchors (0.46 m to stop): no motion keeps T >= 0 below them.
+    Rise at 3 m/s from 1.2 m: a request no motion below the anchors can follow.
+
+    Cables only pull, so it slows at g at most and would pass the anchors (0.46 m to stop):
+    no motion keeps T >= 0 below them.
     """
     result = plan((0.0, 0.0, 1.2), (0.0, 0.0, 0.8), 1.0, start_velocity=(0.0, 0.0, 3.0),
                   compare=False, time_budget=BUDGET)

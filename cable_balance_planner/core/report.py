@@ -42,6 +42,7 @@ def summary(result):
         'active_bounds': list(result.active_bounds),
         'dJ_dmc': result.dJ_dmc,
         'unbalanced_status': result.unbalanced_status,
+        'balance_gap': result.balance_gap,
         'optimality_check': result.optimality_check,
         'solve_time_ms': result.solve_time_ms,
         'compare_time_ms': result.compare_time_ms,
@@ -60,7 +61,7 @@ def limits_of(robot):
 def to_json_dict(result, samples=101):
     """Return the JSON object of the offline planner (doc/cli.md), with the trajectory."""
     out = summary(result)
-    if result.success:
+    if result.has_plan:
         tr = result.sample(samples)
         out['trajectory'] = _clean({
             't': tr.t, 'position': tr.X.T, 'velocity': tr.X_dot.T,
@@ -77,7 +78,7 @@ def format_table(result):
              else f'{fmt(result.start)}')
     lines = [f'plan {start} -> {fmt(result.goal)} m in {result.final_time:g} s, '
              f'mode {result.mode}: {result.status}']
-    if not result.success:
+    if not result.has_plan:
         lines.append(f'  {result.message}')
         if result.fastest_feasible_time is not None:
             lines.append(f'  fastest feasible motion time {result.fastest_feasible_time:.3f} s')
@@ -87,6 +88,7 @@ def format_table(result):
         f'  objective J unbalanced      {_number(J0, ".4f")} (N m)^2 s',
         f'  objective J {result.mode:<16s}{result.objective:.4f} (N m)^2 s',
         f'  reduction                   {_number(reduction_percent(result), ".1f")} %',
+        f'  balance gap                 {_number(result.balance_gap, ".2e")} (J / J_unb)',
         '  counterweights              ' + '  '.join(
             f'mc{i + 1} = {m:.4f}' for i, m in enumerate(result.counterweights)) + ' kg',
         f'  active bounds               {list(result.active_bounds) or "none"}',

@@ -151,6 +151,9 @@ class PlanResult:
         For an infeasible request: the smallest tf within the limits, when found.
     unbalanced_status : str or None
         Status of the unbalanced comparison, when made.
+    balance_gap : float or None
+        Balanced mode: J / J_unb, the certified gap to the best balancing (J >= 0 for every
+        set of counterweights); None until the unbalanced effort J_unb is known.
     optimality_check : dict
         What was checked before ``success`` (`pipeline.check_optimality`): ``level``
         ('extremal', 'checked', or 'objective_floor' for a balanced J within
@@ -192,6 +195,7 @@ class PlanResult:
     constrained: bool = False
     fastest_feasible_time: object = None
     unbalanced_status: object = None
+    balance_gap: object = None
     optimality_check: dict = field(default_factory=dict)
     limit_check: object = field(default=None, repr=False)
     # the coarse direct solution the plan started from (the optimality check reuses it)
@@ -207,6 +211,11 @@ class PlanResult:
     # the solution at the dense times of its mesh (`outcome.result_of`) until the dense check
     # has used it (then None: it is the size of 16 trajectories of the mesh)
     _dense: object = field(default=None, repr=False)
+
+    @property
+    def has_plan(self):
+        """Return whether the result carries a verified plan ('success' or 'approximate')."""
+        return self.sol is not None and (self.success or self.status == 'approximate')
 
     def state(self, t):
         """Continuous solution y(t) = [X, X_dot, psi_1, psi_2, mu], shape (12 + n, m)."""

@@ -262,6 +262,7 @@ def result_values(result):
               'objective': result.objective,
               'objective_unbalanced': result.objective_unbalanced,
               'reduction_percent': reduction_percent(result),
+              'balance_gap': result.balance_gap,
               'counterweights': result.counterweights,
               'active_bounds': list(result.active_bounds)}
     if result.min_tension is not None:

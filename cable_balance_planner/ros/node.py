@@ -329,7 +329,7 @@ class PlannerNode(Node):
             self._answer(request, 'ERROR', f'bad request: {error}')
             return
         values = messages.result_values(result)
-        if not result.success:
+        if not result.has_plan:
             self._answer(request, 'ERROR', f'plan failed ({result.status}): {result.message}',
                          values)
             return
@@ -345,10 +345,13 @@ class PlannerNode(Node):
         self._publish_plan(header, result, trajectory, p['pulley_trajectory_fields'])
         self._start = result.goal.copy()
         notes = [] if slack is None else [f'WARNING {slack}']
-        compare_ms = self._compare(result, config, notes) if p['compare'] else 0.0
+        if not result.success:          # approximate: published, with why (and its gap)
+            notes.append(result.message)
+        compare_ms = (self._compare(result, config, notes)
+                      if p['compare'] and result.success else 0.0)
         values = messages.result_values(result)
         values.update(compare_time_ms=compare_ms, samples=trajectory.t.size)
-        self._answer(request, 'WARN' if slack else 'OK',
+        self._answer(request, 'WARN' if slack or not result.success else 'OK',
                      '; '.join([_describe(result)] + notes), values, header)
 
     def _compare(self, result, config, notes):

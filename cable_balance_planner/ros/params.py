@@ -40,6 +40,7 @@ FLOAT_RANGES = {
     'final_time': (0.0, 3600.0),
     'sample_rate': (0.0, 10000.0),
     'solver.time_budget': (0.0, 600.0),
+    'solver.balance_tolerance': (0.0, 1.0),
     'max_final_time': (0.0, 1e6),
 }
 INTEGER_RANGES = {

@@ -47,6 +47,11 @@ class SolverOptions:
     exact_jacobians : bool
         Give solve_bvp the exact Jacobians (default). False lets SciPy estimate them by
         finite differences: slower, for benchmarks and diagnosis only.
+    balance_tolerance : float
+        Balanced mode: a plan whose certified gap J / J_unb (J >= 0 for every set of
+        counterweights, so no balancing is better by more than J, as a fraction of the
+        unbalanced effort J_unb) is at most this is a success even where the minimality
+        checks did not finish; 0 switches the shortcut off.
 
     """
 
@@ -58,6 +63,7 @@ class SolverOptions:
     kkt_tol: float = 1e-6
     max_active_set_iterations: int = 8
     exact_jacobians: bool = True
+    balance_tolerance: float = 1e-3
 
     def __post_init__(self):
         for name in ('tol', 'bc_tol', 'time_budget', 'kkt_tol'):
@@ -74,6 +80,10 @@ class SolverOptions:
         if self.initial_nodes > self.max_nodes:
             raise ValueError(f'initial_nodes ({self.initial_nodes}) must not exceed max_nodes '
                              f'({self.max_nodes})')
+        value = float(self.balance_tolerance)
+        if not np.isfinite(value) or value < 0.0:
+            raise ValueError(f'balance_tolerance must be finite and >= 0, got {value}')
+        object.__setattr__(self, 'balance_tolerance', value)
         if not isinstance(self.exact_jacobians, bool):
             raise ValueError('exact_jacobians must be True or False, got '
                              f'{self.exact_jacobians!r}')

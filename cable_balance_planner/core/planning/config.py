@@ -82,6 +82,8 @@ _SOLVER_DOCS = {
     'time_budget': 'seconds after which a solve gives up',
     'kkt_tol': 'tolerance of the counterweight KKT check, (N m)^2 s / kg',
     'max_active_set_iterations': 'largest number of active-set solves',
+    'balance_tolerance': 'balanced mode: a certified gap J / J_unb at most this is a success '
+                         '(0: off)',
 }
 SOLVER_PARAMETERS = {
     f'solver.{name}': (name, SolverOptions.__dataclass_fields__[name].default, doc)

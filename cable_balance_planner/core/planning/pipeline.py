@@ -18,6 +18,7 @@ from .problem import Budget, build_problem, check_request, make_options
 from ..indirect.bvp import budget_message
 from ..limit_check import violation_message
 from ..model.robot import paper_robot
+from ..result import PlanResult
 
 
 def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot=None,
@@ -74,11 +75,57 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     # the budget starts once the compiled model is loaded (its one-time build excluded)
     budget = Budget.of(options.time_budget)
     result = solve_plan(problem, budget)
-    if compare and result.success:
+    if result.status == 'approximate':
+        certify(result, problem, budget)
+    elif compare and result.success:
         t1 = time.perf_counter()
         compare_unbalanced(result, options, budget.deadline, problem)
         result.compare_time_ms = (time.perf_counter() - t1) * 1e3
     result.solve_time_ms = (time.perf_counter() - t0) * 1e3
+    return result
+
+
+def approximate(result, why):
+    """
+    Turn a verified balanced plan whose masses are not proven best into an 'approximate'.
+
+    The plan keeps every limit and is optimal for its counterweights; `why` says why they
+    are not proven the best (the certified gap, once known, is added by `certify`).
+    """
+    mc = np.asarray(result.counterweights)
+    result.mode = 'balanced'
+    result.active_bounds = [int(i) for i in np.flatnonzero(
+        (mc <= 0.0) | (mc >= result.robot.counterweight_max))]
+    result.success, result.status = False, 'approximate'
+    result.message = (f'approximate: a plan within the limits, optimal for its '
+                      f'counterweights (J = {result.objective:.4g} (N m)^2 s); the '
+                      f'counterweights are not proven the best: {why}')
+    return result
+
+
+def certify(result, problem, budget):
+    """
+    Give an approximate balanced plan its certified gap J / J_unb; success if it is small.
+
+    J_unb comes from the unbalanced solve of the same task, which may run
+    ``heuristics.gap_share`` of the time budget past the deadline. With the gap at most
+    ``options.balance_tolerance`` the plan is a success: no balancing is better by more.
+    """
+    options = problem.options
+    t1 = time.perf_counter()
+    deadline = max(budget.deadline, t1 + problem.heuristics.gap_share * options.time_budget)
+    compare_unbalanced(result, options, deadline, problem)
+    result.compare_time_ms = (time.perf_counter() - t1) * 1e3
+    gap = result.balance_gap
+    if gap is None:
+        result.message += '; no certified gap (the unbalanced solve failed)'
+    elif gap <= options.balance_tolerance:
+        result.success, result.status = True, 'success'
+        result.message = (f'balanced to within the certified gap J / J_unb = {gap:.2e} <= '
+                          f'balance_tolerance {options.balance_tolerance:g} (the '
+                          f'counterweights were not proven the best, and need not be)')
+    else:
+        result.message += f'; certified gap J / J_unb = {gap:.2e}'
     return result
 
 
@@ -123,6 +170,8 @@ def compare_unbalanced(result, options, deadline=None, problem=None):
     result.unbalanced_status = reference.status
     if reference.success:
         result.objective_unbalanced = reference.objective
+        if result.mode == 'balanced' and reference.objective > 0.0:
+            result.balance_gap = float(result.objective / reference.objective)
     return reference
 
 
@@ -170,7 +219,15 @@ def solve_extremal(problem, budget, *, fastest=True):
     if answer is not None:
         return answer
     tried = progress.tried
-    failed = progress.constrained or progress.unconstrained
+    if progress.verified is not None and problem.mode == 'balanced':
+        # the anytime answer: the best verified plan, never nothing
+        how = 'the time budget ended' if budget.spent() else 'no stage converged'
+        return approximate(progress.verified, f'{how} before the masses were released from '
+                           f'the coarse ones; tried: {" -> ".join(tried)}')
+    failed = progress.constrained or progress.unconstrained or PlanResult(
+        success=False, status='failed', message='no stage gave a plan', mode=problem.mode,
+        start=problem.start, goal=problem.goal, final_time=problem.final_time,
+        robot=problem.robot, counterweights=None, start_velocity=problem.ends.start_velocity)
     if budget.spent():
         return failure(failed, 'time_budget', budget_message(problem.options), tried)
     if progress.violation is not None:
@@ -243,6 +300,10 @@ def check_optimality(result, problem, budget):
                        'note': 'no time left in the budget'})
     best.optimality_check = {'level': 'checked', 'checks': checks,
                              'replaced': best is not result}
+    unfinished = [c['check'] for c in checks if c['passed'] is None]
+    if result.mode == 'balanced' and unfinished:
+        return approximate(best, f'the minimality check ({"; ".join(unfinished)}) did not '
+                           'finish')
     return best
 
 

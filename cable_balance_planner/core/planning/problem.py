@@ -90,6 +90,9 @@ class Heuristics:
         s; the shortest tf it tries.
     trial_share : float
         Share of the remaining budget each trial of an infeasible request's search may use.
+    gap_share : float
+        Share of the time budget that the unbalanced solve behind the certified gap of an
+        approximate balanced plan may take past the deadline (the gap needs J_unb).
 
     """
 
@@ -111,6 +114,7 @@ class Heuristics:
     fastest_tol: float = 1e-3
     min_bracket: float = 1e-3
     trial_share: float = 0.5
+    gap_share: float = 0.15
 
 
 HEURISTICS = Heuristics()

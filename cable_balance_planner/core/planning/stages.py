@@ -81,6 +81,9 @@ class Progress:
         The coarse direct solution and the BVP guess made from it.
     fixed : PlanResult or None
         The fixed-mode optimum at the coarse masses.
+    verified : PlanResult or None
+        The best plan found that keeps every limit and is optimal for its masses: the
+        anytime answer of balanced mode when no stage gives a proven one.
     stop : bool
         The globalisation cannot go on (no coarse solution).
 
@@ -96,6 +99,7 @@ class Progress:
     coarse: object = None
     guess: object = None
     fixed: object = None
+    verified: object = None
     stop: bool = False
 
 
@@ -170,6 +174,8 @@ def fixed_at_coarse_masses(problem, budget, progress):
                                   free=np.zeros(guess.mc.size, bool))
     fixed = from_coarse_guess(problem.fixed(guess.mc), budget, progress.coarse, fixed_guess)
     progress.fixed = fixed
+    if fixed is not None and fixed.limits_feasible:
+        progress.verified = fixed
     trail = ('fixed mode at the coarse masses '
              + (f'(J = {fixed.objective:.4g})' if fixed is not None else f'({budget.outcome()})'))
     if fixed is not None:
