@@ -15,6 +15,7 @@ from cable_balance_planner import plan
 from cable_balance_planner.core.indirect.bvp import SolverOptions
 from cable_balance_planner.core.indirect.continuation import descend_masses
 from cable_balance_planner.core.indirect.pmp import CanonicalSystem
+from cable_balance_planner.core.model.ends import Ends
 from cable_balance_planner.core.model.robot import paper_robot
 from cable_balance_planner.core.model.robot_model import RobotModel
 from direct_reference import solve_direct
@@ -100,8 +101,8 @@ def test_hard_balanced_task_reaches_the_direct_optimum():
 def test_descent_in_the_masses_alone_finds_the_paper_optimum():
     robot = paper_robot()
     start, goal, tf = PATHS['path1']
-    result = descend_masses(CanonicalSystem(robot), RobotModel(robot), np.array(start),
-                            np.array(goal), tf, SolverOptions(), time.perf_counter() + 10.0,
-                            np.inf, 600)
+    result = descend_masses(CanonicalSystem(robot), RobotModel(robot),
+                            Ends(np.array(start), np.array(goal)), tf, SolverOptions(),
+                            time.perf_counter() + 10.0, np.inf, 600)
     assert result.status == 'success'
     np.testing.assert_allclose(result.mc, [0.9420, 0.0908, 2.0961], atol=1e-3)

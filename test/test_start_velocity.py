@@ -173,7 +173,7 @@ def test_a_start_velocity_that_no_motion_can_follow_is_infeasible():
     result = plan((0.0, 0.0, 1.2), (0.0, 0.0, 0.8), 1.0, start_velocity=(0.0, 0.0, 3.0),
                   compare=False, time_budget=BUDGET)
     assert not result.success and result.status == 'infeasible', result.message
-    assert 'min_tension' in result.message or 'tension' in result.message
+    assert 'would need' in result.message and 'T_min = 0 N' in result.message
 
 
 def write_reference():

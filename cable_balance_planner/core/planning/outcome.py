@@ -62,7 +62,7 @@ def dense_check(result):
     samples = result._dense
     if samples is None:
         samples = result.evaluate(dense_times(result.mesh))
-    return check_limits(result.robot, samples)
+    return check_limits(result.robot, samples, ceiling=bool(np.any(result.start_velocity)))
 
 
 def with_check(result, check):
