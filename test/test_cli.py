@@ -218,11 +218,12 @@ def test_closed_pipe_ends_quietly():
 
 
 DOC = os.path.join(HERE, '..', 'doc', 'cli.md')
+CONFIG_DOC = os.path.join(HERE, '..', 'doc', 'configuration.md')
 
 
-def _doc_table(first_header):
-    """Return {first cell: second cell} of the doc/cli.md table whose header starts so."""
-    with open(DOC) as stream:
+def _doc_table(first_header, doc=DOC):
+    """Return {first cell: second cell} of the table of `doc` whose header starts so."""
+    with open(doc) as stream:
         lines = stream.read().splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(f'| {first_header} |'))
     rows = {}
@@ -245,7 +246,7 @@ def test_doc_lists_every_parameter_with_its_default():
             return '[' + ', '.join(map(shown, value)) + ']' if value else 'absent'
         return '.inf' if value == float('inf') else str(value)
 
-    rows = _doc_table('parameter')
+    rows = _doc_table('parameter', CONFIG_DOC)
     assert {name: rows.get(name) for name in ALL_PARAMETERS} == {
         name: shown(default) for name, (default, _) in ALL_PARAMETERS.items()}
 
