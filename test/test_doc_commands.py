@@ -68,7 +68,8 @@ def test_the_check_reports_each_wrong_name(helps, tmp_path):
                 'unknown parameter no_such_parameter', 'no such file config/nope.yaml',
                 "no executable 'no_such_node'", 'no topic /cable_balance_planner/no_such_topic',
                 'no console script cable-balance-simulate',
-                'no such file scripts/no_such_script.py', 'declares no option --no-such-option', 'no such file test/test_no_such_file.py',
+                'no such file scripts/no_such_script.py', 'declares no option --no-such-option',
+                'no such file test/test_no_such_file.py',
                 'link no_such_page.md: no such file', 'points outside the repository',
                 'link ../README.md#no-such-heading: no such heading']
     assert [e for e in expected if not any(e in p for p in problems)] == []
