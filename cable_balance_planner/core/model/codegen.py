@@ -3,10 +3,11 @@ Compile CasADi functions to C once and reuse the shared library from a disk cach
 
 CasADi's virtual machine evaluates the canonical system's Jacobian about ten times slower
 than the same expressions compiled to C (doc/performance.md, "Derivatives").
-`compile_functions` generates C code for a set of functions, compiles it with the system C compiler into a
-cache directory keyed by a hash of the code, and loads it with ``casadi.external``. When no
-compiler is available, compilation fails or ``CABLE_BALANCE_PLANNER_JIT=0`` is set, the
-functions are returned as they are (same results, slower).
+`compile_functions` generates C code for a set of functions, compiles it with the system C
+compiler into a cache directory keyed by a hash of the code, and loads it with
+``casadi.external``. When no compiler is available, compilation fails or
+``CABLE_BALANCE_PLANNER_JIT=0`` is set, the functions are returned as they are (same
+results, slower).
 
 Environment: ``CABLE_BALANCE_PLANNER_CACHE`` (cache directory, default
 ``$XDG_CACHE_HOME/cable_balance_planner`` or ``~/.cache/cable_balance_planner``),
