@@ -190,16 +190,16 @@ def block_script(commands, background):
     """
     Return the bash script of one block: each command, then a check of its exit code.
 
-    A failing command ends the script with `FAILED` after naming itself on stderr; in a
-    background block the last command may also end with 130 (Ctrl-C).
+    A failing command ends the script with `FAILED` after naming itself on stderr
+    (``doc-check: exit RC at command K: COMMAND``, K from 0); in a background block the last
+    command may also end with 130 (Ctrl-C).
     """
     lines = []
     for k, (_, command, code) in enumerate(commands):
         allowed = [code] + ([130] if background and k == len(commands) - 1 else [])
         test = ' && '.join(f'[ "$rc" -ne {c} ]' for c in allowed)
-        lines += [command, 'rc=$?',
-                  f'if {test}; then echo "doc-check: exit $rc: "{shlex.quote(command)} >&2; '
-                  f'exit {FAILED}; fi']
+        report = f'echo "doc-check: exit $rc at command {k}: "{shlex.quote(command)} >&2'
+        lines += [command, 'rc=$?', f'if {test}; then {report}; exit {FAILED}; fi']
     return '\n'.join(lines) + '\n'
 
 
@@ -219,7 +219,19 @@ def copy_repository(root, target):
 
 
 def run_block(block, commands, cwd, env, timeout, settle):
-    """Run the commands of one block; return (ok, seconds, the tail of its output)."""
+    """
+    Run the commands of one block.
+
+    Returns
+    -------
+    failed : int or None
+        Index of the command that failed (0 when it is not known, e.g. after a timeout),
+        None if all succeeded.
+    seconds : float
+    tail : str
+        The last lines of the block's output when it failed.
+
+    """
     background = block.marker == 'background'
     script = block_script(commands, background)
     t0 = time.monotonic()
@@ -242,7 +254,10 @@ def run_block(block, commands, cwd, env, timeout, settle):
         log.seek(0)
         output = log.read()
     tail = '\n'.join(output.strip().splitlines()[-8:])
-    return code == 0, time.monotonic() - t0, tail if code != 0 else ''
+    if code == 0:
+        return None, time.monotonic() - t0, ''
+    where = re.search(r'doc-check: exit \d+ at command (\d+)', output)
+    return int(where.group(1)) if where else 0, time.monotonic() - t0, tail
 
 
 # --- static checks (test/test_doc_commands.py): names, options, files, links ------------
@@ -466,14 +481,17 @@ def main(argv=None):
                     for line, command, _, _ in run:
                         print(f'would run {path}:{line}: {command}')
                     continue
-                ok, seconds, tail = run_block(block, [r[:3] for r in run], work, env,
-                                              args.timeout, args.settle)
-                for line, command, _, _ in run:
-                    print(f'{"ok" if ok else "FAILED":8s} {path}:{line}: {command}', flush=True)
+                failed, seconds, tail = run_block(block, [r[:3] for r in run], work, env,
+                                                  args.timeout, args.settle)
+                for k, (line, command, _, _) in enumerate(run):
+                    state = ('ok' if failed is None or k < failed else
+                             'FAILED' if k == failed else 'not run')
+                    counts['failed' if state == 'FAILED' else state] += 1
+                    print(f'{state:8s} {path}:{line}: {command}'
+                          + ('  [after a failure]' if state == 'not run' else ''), flush=True)
                 print(f'         ({block.marker or "block"} of {len(run)} command(s), '
                       f'{seconds:.1f} s)', flush=True)
-                counts['ok' if ok else 'failed'] += len(run)
-                if not ok:
+                if failed is not None:
                     failures.append(f'{path}:{block.line}')
                     print('         ' + tail.replace('\n', '\n         '), flush=True)
     summary = f'{counts["ok"]} ok, {counts["failed"]} failed, {counts["not run"]} not run'

@@ -108,5 +108,13 @@ def test_a_block_script_stops_at_the_first_unexpected_exit(tmp_path):
                                  (4, 'touch never', 0)], background=False)
     proc = subprocess.run(['bash', '-c', script], cwd=tmp_path, capture_output=True, text=True)
     assert proc.returncode == check.FAILED
-    assert 'doc-check: exit 1: false' in proc.stderr
+    assert 'doc-check: exit 1 at command 2: false' in proc.stderr
     assert not (tmp_path / 'never').exists()
+
+
+def test_a_failed_block_names_its_failing_command(tmp_path):
+    block = check.Block('doc/x.md', 1, 'bash', '', [])
+    commands = [(2, 'X=1', 0), (3, 'test "$X" = 1', 0), (4, '[ "$X" = 2 ]', 0), (5, 'true', 0)]
+    failed, _, tail = check.run_block(block, commands, str(tmp_path), dict(os.environ), 60, 1)
+    assert failed == 2 and 'at command 2' in tail
+    assert check.run_block(block, commands[:2], str(tmp_path), dict(os.environ), 60, 1)[0] is None
