@@ -29,6 +29,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>casadi-pip</exec_depend>
   <!-- mcap (MCAP recording) has no confirmed rosdep key: it is installed from PyPI by setup.py -->
+  <!-- mujoco (the simulator, cable_balance_planner.sim and sim_node; extra 'sim', also in
+       'test') has no confirmed rosdep key: it is installed from PyPI by setup.py -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -64,8 +64,12 @@ setup(
                  'flake8-builtins', 'flake8-comprehensions', 'flake8-docstrings',
                  'flake8-import-order', 'flake8-quotes', 'pydocstyle', 'matplotlib>=3.5',
                  # independent readers and checkers of the recordings
-                 'mcap-ros2-support', 'rosbags', 'pymcap-cli'],
+                 'mcap-ros2-support', 'rosbags', 'pymcap-cli',
+                 # the simulator's tests (extra 'sim')
+                 'mujoco>=3.2'],
         'plot': ['matplotlib>=3.5'],
+        # the physics simulator of the robot (cable_balance_planner.sim, sim_node)
+        'sim': ['mujoco>=3.2'],
         # a Dask cluster as the executor of design_counterweights / plan_task
         'distributed': ['dask[distributed]'],
     },
