@@ -19,14 +19,17 @@ With both constraints active the motion of pulley i is one degree of freedom wit
 j' + mc_i r^2, damping c, the motor torque tau_i, the cable's pull -r T_i and the
 counterweight's weight r mc_i g: eq. (13), j' beta_ddot = tau - r T - c beta_dot +
 r mc (g + z_ddot). MuJoCo needs positive inertia on both sides of the joint equality, so
-the pulley inertia j' is shared: half on the hinge, half reflected through the radius onto the slide; the pair's inertia is
-exactly j' + mc r^2. A robot with j' = 0 gets `MIN_PULLEY_INERTIA` instead.
-The reflected half is a mass j' / (2 r^2) on the counterweight's body whose weight
-MuJoCo's gravity compensation (``gravcomp``) cancels, so the body weighs exactly mc_i g
-(and a counterweight of 0 kg needs no special case).
+the pulley inertia j' is shared: half on the hinge, half reflected through the radius onto
+the slide as a mass j' / (2 r^2) whose weight MuJoCo's gravity compensation (``gravcomp``)
+cancels; the pair's inertia is exactly j' + mc_i r^2 and its weight exactly mc_i g (a
+counterweight of 0 kg needs no special case). A robot with j' = 0 gets
+`MIN_PULLEY_INERTIA` instead.
 
-Constraints are MuJoCo's soft constraints made stiff (`SOLREF`, `SOLIMP`): the static
-stretch of a cable is far below a micrometre at the paper's loads.
+The constraints are MuJoCo's soft constraints made stiff (`SOLREF`, `SOLIMP`): a cable
+stretches ~1e-8 m at the paper's loads, and the equality is written pulley-first so that
+MuJoCo weighs it by the pulley's inertia (the other order makes it ~1e3 times softer).
+Integration is MuJoCo's RK4 (the implicit Euler integrators drift ~1e-4 m over a
+1 s motion at the same time step).
 """
 
 import mujoco

@@ -76,7 +76,7 @@ class CableRobotSim:
 
     @property
     def time(self):
-        """Simulated time, s."""
+        """Return the simulated time, s."""
         return float(self.data.time)
 
     def _closure(self, X, X_dot):
@@ -175,7 +175,7 @@ class CableRobotSim:
         return T
 
     def slack(self, T=None):
-        """Whether each cable is slack (tension <= `SLACK_TENSION`), shape (n,)."""
+        """Return, per cable, whether its tension is at most `SLACK_TENSION`, shape (n,)."""
         return (self.tensions() if T is None else np.asarray(T)) <= SLACK_TENSION
 
     def inverse_dynamics(self, X, X_dot, X_ddot, beta_ddot=None):
