@@ -66,10 +66,10 @@ setup(
                  # independent readers and checkers of the recordings
                  'mcap-ros2-support', 'rosbags', 'pymcap-cli',
                  # the simulator's tests (extra 'sim')
-                 'mujoco>=3.2'],
+                 'mujoco>=4.2'],
         'plot': ['matplotlib>=3.5'],
         # the physics simulator of the robot (cable_balance_planner.sim, sim_node)
-        'sim': ['mujoco>=3.2'],
+        'sim': ['mujoco>=4.2'],
         # a Dask cluster as the executor of design_counterweights / plan_task
         'distributed': ['dask[distributed]'],
     },

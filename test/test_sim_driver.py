@@ -135,8 +135,7 @@ def message(names=('pulley_1', 'pulley_2', 'pulley_3'), times=(0.0, 0.5), positi
     (message(times=(0.6, 0.5)), 'strictly increasing'),
     (message(times=(-0.1, 0.5)), '>= 0'),
     (message(times=(0.0, float('nan'))), 'finite'),
-    (message(positions=[[0.0, float('nan'), 0.0], [0.0, 0.0, 0.0]]), 'positions must be '
-                                                                    'finite'),
+    (message(positions=[[0.0, float('nan'), 0.0], [0.0] * 3]), 'positions must be finite'),
     (message(positions=[[0.0, 0.0], [0.0, 0.0]]), 'every point needs 3 positions'),
     (message(velocities=[[0.0] * 3, [0.0] * 2]), '3 velocities or none'),
     (message(velocities=[[0.0] * 3, [float('inf')] * 3]), 'velocities must be finite'),
