@@ -21,6 +21,9 @@ DEFAULT_SAMPLE_RATE = 100.0
 # A measured tension agrees with the planned one within this fraction or `TENSION_FLOOR`.
 TENSION_TOLERANCE = 0.01
 TENSION_FLOOR = 0.1
+# A planned tension within this of zero is a cable slack by plan (its limit T >= 0
+# active), N: measured slack there is no slack event.
+PLANNED_SLACK = 1e-3
 
 
 @dataclass
@@ -47,7 +50,8 @@ class SimulationResult:
     tension_error : ndarray, shape (n, m)
         T - T_plan, N.
     slack_events : list of dict
-        {cable (1-based), t_start, t_end} of each run of steps with a slack cable.
+        Runs of steps with a cable slack that the plan has taut or pushing
+        (`slack_events`).
     saturated : ndarray of bool, shape (n, m)
         Steps where a driver hit max_torque.
     final_time : float
@@ -112,31 +116,44 @@ class SimulationResult:
         return self.max_relative_tension_error <= TENSION_TOLERANCE
 
 
-def slack_events(t, T, threshold=SLACK_TENSION):
+def slack_events(t, T, T_plan=None, threshold=SLACK_TENSION):
     """
-    Return the runs of samples where a cable's tension is at most `threshold`.
+    Return the runs of samples where a cable is slack and the plan did not say so.
+
+    A sample is slack when the measured tension is at most `threshold`; with a plan it
+    counts only where the planned tension is not zero too (|T_plan| > `PLANNED_SLACK`: a
+    cable planned at T = 0, its min_tension limit active, is slack by plan).
 
     Parameters
     ----------
     t : ndarray, shape (m,)
         Sample times, s.
     T : ndarray, shape (n, m)
-        Tensions, N.
+        Measured tensions, N.
+    T_plan : ndarray, shape (n, m), optional
+        Planned tensions, N.
     threshold : float
         Largest tension of a slack cable, N.
 
     Returns
     -------
     list of dict
-        {cable (1-based), t_start, t_end, samples}, by cable then time.
+        {cable (1-based), t_start, t_end, samples, planned_min, planned_max} (the planned
+        tension's range over the run, N; None without a plan), by cable then time.
 
     """
+    slack = np.asarray(T) <= threshold
+    if T_plan is not None:
+        slack &= np.abs(T_plan) > PLANNED_SLACK
     events = []
-    for i, row in enumerate(np.asarray(T) <= threshold):
+    for i, row in enumerate(slack):
         edges = np.diff(np.concatenate([[0], row.astype(np.int8), [0]]))
         for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+            planned = (None, None) if T_plan is None else (float(np.min(T_plan[i, a:b])),
+                                                           float(np.max(T_plan[i, a:b])))
             events.append({'cable': i + 1, 't_start': float(t[a]), 't_end': float(t[b - 1]),
-                           'samples': int(b - a)})
+                           'samples': int(b - a), 'planned_min': planned[0],
+                           'planned_max': planned[1]})
     return events
 
 
@@ -221,5 +238,6 @@ def simulate(result, robot=None, counterweights=None, *, kp=DEFAULT_KP, kd=DEFAU
     planned = result.evaluate(np.minimum(t, result.final_time))
     return SimulationResult(t=t, X_plan=planned.X, T_plan=planned.T, beta_plan=planned.beta,
                             tau_plan=planned.tau, final_time=float(result.final_time),
-                            slack_events=slack_events(t, rec['T']), saturated=saturated,
+                            slack_events=slack_events(t, rec['T'], planned.T),
+                            saturated=saturated,
                             **rec)
