@@ -14,6 +14,7 @@ EXECUTABLES = {
     'cable-balance-planner': ('planner_node', 'cable_balance_planner.ros.node_main:main_entry'),
     'cable-balance-replay': ('replay', 'cable_balance_planner.ros.replay:main_entry'),
     'cable-balance-design': ('design', 'cable_balance_planner.design_cli:main_entry'),
+    'cable-balance-sim': ('sim_node', 'cable_balance_planner.ros.sim_node_main:main_entry'),
 }
 
 # `pip install` ignores setup.cfg's install_scripts, so `ros2 run` (which looks in

@@ -132,9 +132,10 @@ class CableRobotSim:
 
         """
         self.data.ctrl[:] = tau
+        # mj_step's two parts: the forward dynamics at the start, then the integrator
         mujoco.mj_forward(self.model, self.data)
         T = self.tensions()
-        mujoco.mj_step(self.model, self.data)
+        mujoco.mj_RungeKutta(self.model, self.data, 4)
         return T
 
     @property
@@ -169,10 +170,8 @@ class CableRobotSim:
         They belong to the data's last ``mj_forward`` (`step` returns those of its start).
         """
         d = self.data
-        T = np.zeros(self.n)
-        rows = np.flatnonzero(d.efc_type[:d.nefc] == mujoco.mjtConstraint.mjCNSTR_LIMIT_TENDON)
-        T[d.efc_id[rows]] = d.efc_force[rows]
-        return T
+        rows = d.tendon_efcadr       # each cable's limit row, -1 when it is not active
+        return np.where(rows >= 0, d.efc_force[np.maximum(rows, 0)], 0.0)
 
     def slack(self, T=None):
         """Return, per cable, whether its tension is at most `SLACK_TENSION`, shape (n,)."""
