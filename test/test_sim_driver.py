@@ -20,7 +20,7 @@ from std_msgs.msg import Header
 
 
 def polynomial_trajectory(degree, fields, stamp=0.0, t=(0.0, 0.4, 1.0, 1.3)):
-    """A 2-joint trajectory sampled from a polynomial of `degree`, and the polynomial."""
+    """Return a 2-joint trajectory sampled from a polynomial of `degree`, and the polynomial."""
     rng = np.random.default_rng(degree)
     coeffs = rng.normal(size=(2, degree + 1))
     poly = [np.polynomial.Polynomial(c) for c in coeffs]

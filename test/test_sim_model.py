@@ -101,7 +101,7 @@ def test_free_swing_follows_the_papers_equation_of_motion():
 
 @pytest.mark.parametrize('name', ROBOTS)
 def test_inverse_dynamics_at_random_states(name):
-    """MuJoCo's inverse dynamics give eq. (18)'s least-norm torques and eq. (15)'s T."""
+    """Inverse dynamics from MuJoCo: eq. (18)'s least-norm torques and eq. (15)'s T."""
     robot = ROBOTS[name]
     rng = np.random.default_rng(7)
     n = robot.n_cables

@@ -16,7 +16,7 @@ from cable_balance_planner.core.model.robot import RobotParameters
 from cable_balance_planner.ros.messages import pulley_trajectory
 import numpy as np
 import numpy_model
-from planner_client import check_installed_copy, executable, ROOT, rclpy_context
+from planner_client import check_installed_copy, executable, rclpy_context, ROOT
 import pytest
 from sim_client import SIM_EXECUTABLE, SimClient, start_sim
 from std_msgs.msg import Header

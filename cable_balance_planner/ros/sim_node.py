@@ -31,20 +31,20 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from .params import check_domain_id, plain, ros_argument_files
-from .sim_params import DYNAMIC, planner_defaults, SIM_NODE_NAME, SIM_PARAMETERS, sim_config
+from .sim_params import DYNAMIC, planner_defaults, sim_config, SIM_NODE_NAME, SIM_PARAMETERS
 from ..sim import CableRobotSim, MotorDriver, parse_trajectory, TrajectoryRefused
 
 # Largest simulated time advanced in one timer tick, s (a stalled process catches up no

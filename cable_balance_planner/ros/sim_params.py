@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-from ..core.planning.config import read_params_file, ROBOT_PARAMETERS, robot_from_params
 from ..core.planning.config import NODE_NAME as PLANNER_NODE_NAME
+from ..core.planning.config import read_params_file, robot_from_params, ROBOT_PARAMETERS
 from ..core.planning.config import TASK_PARAMETERS
 
 SIM_NODE_NAME = 'cable_robot_sim'
