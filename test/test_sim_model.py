@@ -7,6 +7,9 @@ independent NumPy statement in numpy_model.py, the scipy integration of its eq. 
 the planner's own trajectories (torques eq. 27 and tensions eq. 15 of a plan).
 """
 
+import subprocess
+import sys
+
 from cable_balance_planner import plan
 from cable_balance_planner.core.model.robot import RobotParameters
 from cable_balance_planner.sim import build_mjcf, CableRobotSim, MotorDriver
@@ -174,3 +177,15 @@ def test_any_number_of_cables_gives_a_model(n):
 def test_bad_counterweights_are_refused(counterweights, match):
     with pytest.raises(ValueError, match=match):
         build_mjcf(RobotParameters(), counterweights)
+
+
+def test_the_simulator_imports_no_rclpy():
+    code = ('import sys\n'
+            'from cable_balance_planner import plan\n'
+            'from cable_balance_planner.sim import simulate\n'
+            'simulate(plan((0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0, compare=False))\n'
+            'bad = [m for m in sys.modules if m.split(".")[0] in ("rclpy", "rosidl_runtime_py")]\n'
+            'assert not bad, bad\n')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
