@@ -12,6 +12,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from planner_client import _parameter, CALL_RETRY, executable, LEVEL_NAMES, NodeProcess
+from planner_client import REPLY_TIMEOUT
 from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -88,7 +89,7 @@ class SimClient:
                             {kv.key: kv.value for kv in status.values})
         return None
 
-    def wait_status(self, message, after=0, timeout=30.0):
+    def wait_status(self, message, after=0, timeout=REPLY_TIMEOUT):
         """Wait for a status starting with `message` (from index `after`); return it."""
         assert self.spin_until(lambda: self.find_status(message, after) is not None,
                                timeout), f'no status {message!r} within {timeout} s'
@@ -98,6 +99,12 @@ class SimClient:
         """Set simulator parameters (dict name -> value); return their results."""
         request = SetParameters.Request(parameters=[
             _parameter(name, value).to_parameter_msg() for name, value in values.items()])
-        future = self.set_client.call_async(request)
-        assert self.spin_until(future.done, CALL_RETRY), 'set_parameters timed out'
-        return future.result().results
+        # an unanswered call is sent again (a reply can be lost right after discovery:
+        # planner_client.PlannerClient.call); setting a parameter is idempotent
+        deadline = time.monotonic() + REPLY_TIMEOUT
+        while True:
+            future = self.set_client.call_async(request)
+            if self.spin_until(future.done, min(CALL_RETRY, deadline - time.monotonic())):
+                return future.result().results
+            self.set_client.remove_pending_request(future)
+            assert time.monotonic() < deadline, 'set_parameters timed out

@@ -47,9 +47,11 @@ from .params import check_domain_id, plain, ros_argument_files
 from .sim_params import DYNAMIC, planner_defaults, sim_config, SIM_NODE_NAME, SIM_PARAMETERS
 from ..sim import CableRobotSim, MotorDriver, parse_trajectory, TrajectoryRefused
 
-# Largest simulated time advanced in one timer tick, s (a stalled process catches up no
-# more than this: the simulation slows down instead of spiralling).
-MAX_TICK = 0.1
+# Largest simulated time advanced in one timer tick, s: a late tick catches up over the
+# next ones. Simulated time further behind than MAX_LAG (s x real_time_factor) is dropped
+# (a WARN status says so once): the machine is too slow for the real-time factor.
+MAX_TICK = 0.05
+MAX_LAG = 1.0
 STATUS_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # The planner publishes its trajectories latched (transient local, depth 1).
@@ -102,7 +104,7 @@ class SimNode(Node):
         self.create_subscription(JointTrajectory, config.trajectory_topic, self._on_trajectory,
                                  TRAJECTORY_QOS)
         self._wall = time.monotonic()
-        self._debt = 0.0
+        self._debt, self._behind = 0.0, False
         self.timer = self.create_timer(1.0 / config.rate, self._on_tick)
         self._status(DiagnosticStatus.OK, 'ready', cables=self.n,
                      initial_position=list(config.initial_position))
@@ -167,12 +169,18 @@ class SimNode(Node):
     def _on_tick(self):
         """Advance the simulation by the elapsed time x real_time_factor; publish."""
         now = time.monotonic()
-        self._debt += min((now - self._wall) * self.config.real_time_factor, MAX_TICK)
+        self._debt += (now - self._wall) * self.config.real_time_factor
         self._wall = now
+        if self._debt > MAX_LAG:
+            if not self._behind:
+                self._status(DiagnosticStatus.WARN, 'simulation behind real time',
+                             dropped=self._debt - MAX_LAG)
+            self._behind, self._debt = True, MAX_LAG
         dt = self.sim.timestep
-        while self._debt >= dt:
-            self._debt -= dt
+        steps = min(int(self._debt / dt), int(MAX_TICK / dt))
+        for _ in range(steps):
             self._step()
+        self._debt -= steps * dt
         self._publish()
 
     def _step(self):
