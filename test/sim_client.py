@@ -107,4 +107,4 @@ class SimClient:
             if self.spin_until(future.done, min(CALL_RETRY, deadline - time.monotonic())):
                 return future.result().results
             self.set_client.remove_pending_request(future)
-            assert time.monotonic() < deadline, 'set_parameters timed out
+            assert time.monotonic() < deadline, 'set_parameters timed out'
