@@ -196,7 +196,7 @@ def simulate(result, robot=None, counterweights=None, *, kp=DEFAULT_KP, kd=DEFAU
     kp, kd : float or array_like, shape (n,)
         Driver PD gains, N m/rad and N m s/rad.
     feedforward, feedback : bool
-        Drive with the planned torques; with the PD terms (False, True: open loop).
+        Drive with the planned torques; with the PD terms (feedback=False: open loop).
     hold_time : float
         Simulated time after tf, s (the drivers hold the goal).
     sample_rate : float
@@ -211,6 +211,8 @@ def simulate(result, robot=None, counterweights=None, *, kp=DEFAULT_KP, kd=DEFAU
     """
     if getattr(result, 'sol', None) is None:
         raise ValueError(f'the plan has no trajectory ({result.status}: {result.message})')
+    if not np.isfinite(hold_time) or hold_time < 0.0:
+        raise ValueError(f'hold_time must be >= 0 s, got {hold_time}')
     robot = result.robot if robot is None else robot
     mc = result.counterweights if counterweights is None else counterweights
     sim = CableRobotSim(robot, mc, timestep=timestep)
