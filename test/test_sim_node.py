@@ -39,7 +39,9 @@ def angles(X):
 @pytest.fixture(scope='module')
 def sim():
     check_installed_copy()
-    process = start_sim('--params-file', os.path.join(ROOT, 'config', 'robot.yaml'))
+    # 50 Hz: a test client on a loaded machine keeps up with the stream
+    process = start_sim('--params-file', os.path.join(ROOT, 'config', 'robot.yaml'),
+                        '-p', 'rate:=50.0')
     with rclpy_context() as context:
         client = SimClient(context)
         try:
@@ -52,7 +54,7 @@ def sim():
 
 def test_the_robot_rests_at_the_start_position_and_publishes_its_state(sim):
     assert sim.spin_until(lambda: len(sim.joint_states) >= 20 and len(sim.poses) >= 20
-                          and len(sim.tensions) >= 20, 30.0)
+                          and len(sim.tensions) >= 20, 60.0)
     joints = sim.joint_states[-1]
     assert list(joints.name) == ['pulley_1', 'pulley_2', 'pulley_3']
     np.testing.assert_allclose(joints.position, angles(PATH1[0]), atol=1e-5)
@@ -123,8 +125,9 @@ def test_setting_the_initial_position_moves_the_robot_there(sim):
     before = len(sim.status)
     assert all(r.successful for r in sim.set_parameters({'initial_position': target}))
     sim.wait_status('state set', before)
-    count = len(sim.poses)
-    assert sim.spin_until(lambda: len(sim.poses) > count + 5, 30.0)
+    moved = next(stamp(a) for a in sim.status[before:] if a.status[0].message == 'state set')
+    assert sim.spin_until(lambda: stamp(sim.poses[-1]) > moved + 0.05
+                          and stamp(sim.joint_states[-1]) > moved + 0.05, 60.0)
     position = sim.poses[-1].pose.position
     np.testing.assert_allclose([position.x, position.y, position.z], target, atol=1e-5)
     np.testing.assert_allclose(sim.joint_states[-1].position, angles(target), atol=1e-4)
@@ -143,3 +146,25 @@ def test_help_and_bad_parameters_are_one_line_answers():
                              timeout=60)
         assert run.returncode == 2, run.stderr
         assert text in run.stderr and 'Traceback' not in run.stderr, run.stderr
+
+
+def test_a_later_stamp_starts_then_in_the_simulators_time(sim):
+    """
+    Stamped 5 s after the simulator's time: due exactly then.
+
+    The simulator's time comes from the stamp of its 'state set' status (the joint states
+    a test client has taken may lag on a loaded machine). The module's last test: the
+    queued trajectory disturbs no other.
+    """
+    before = len(sim.status)
+    assert all(r.successful for r in sim.set_parameters({'initial_position': [0.0, 0.0, 0.8]}))
+    sim.wait_status('state set', before)
+    now = next(stamp(a) for a in sim.status[before:] if a.status[0].message == 'state set')
+    msg = bad_trajectory(times=(0.0, 0.5))
+    seconds = now + 5.0
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(seconds), int(round(seconds % 1 * 1e9))
+    before = len(sim.status)
+    sim.trajectory_pub.publish(msg)
+    level, message, values = sim.wait_status('trajectory', before)
+    assert level == 'OK', message
+    assert abs(float(values['start']) - seconds) < 1e-6
