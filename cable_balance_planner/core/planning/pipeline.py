@@ -247,14 +247,15 @@ def check_optimality(result, problem, budget):
 
     The indirect method finds extremals. Where several are known to exist (more than three
     cables, or motions slower than ``heuristics.hard_motion_time``, where J(mc) has several
-    minima), two independent checks run before ``success``:
+    basins), two independent checks run before ``success``:
 
+    - the coarse direct solve (in balanced mode multi-started in the masses, from light to
+      heavy: `stages.coarse_multistart`) must not find a lower J beyond its discretisation
+      error (``heuristics.coarse_margin``); a lower one restarts the indirect method from
+      it, and if that does not finish, the plan is 'approximate';
     - balanced mode: the fixed-mode optimum at the returned masses must not be lower (else
       the trajectory is not even a minimum for its own masses); a lower one restarts the
-      balanced solve from it;
-    - the coarse direct solve (multi-started in the masses) must not find a lower J
-      beyond its discretisation error (``heuristics.coarse_margin``); a lower one restarts
-      the indirect method from it.
+      balanced solve from it.
 
     The outcome is in ``result.optimality_check``: what was checked, the objectives found,
     and whether the answer was replaced. A balanced plan already within the objective
@@ -269,12 +270,39 @@ def check_optimality(result, problem, budget):
                                    'note': 'minimality checks run for n > 3 cables or '
                                            f'tf > {h.hard_motion_time:g} s'}
         return result
-    best, checks = result, []
-    tolerance = h.minimality_tol * max(abs(result.objective), 1e-12)
-    if result.mode == 'balanced' and not budget.spent():
-        fixed = solve_extremal(problem.fixed(result.counterweights), budget, fastest=False)
+    best, checks, unproven = result, [], []
+    balanced = result.mode == 'balanced'
+    # the coarse direct solve first: in balanced mode it ranks the basins of J(mc)
+    if not budget.spent():
+        if balanced:
+            coarse = stages.coarse_multistart(problem, budget, [result.counterweights])
+        else:
+            coarse = result.coarse_solution     # the one the plan started from, if any
+            if coarse is None:
+                coarse = stages.coarse_solve(problem, budget)
+        passed = (None if not coarse.success
+                  else bool(coarse.objective >= best.objective * (1.0 - h.coarse_margin)))
+        checks.append({'check': 'coarse direct solve'
+                                + (' (multi-start in the masses)' if balanced else ''),
+                       'objective': coarse.objective if coarse.success else None,
+                       'passed': passed,
+                       **({} if coarse.success else {'note': coarse.message[:120]})})
+        if passed is False:
+            best = _better(best, stages.globalise(problem, budget, coarse=coarse,
+                                                  fastest=False, solve=solve_extremal), h)
+            if best is result:
+                unproven.append(f'the coarse direct solve found a lower J '
+                                f'({coarse.objective:.4g} at counterweights '
+                                f'{np.round(coarse.mc, 3).tolist()} kg), whose plan was not '
+                                'solved within the budget')
+    else:
+        checks.append({'check': 'coarse direct solve', 'passed': None,
+                       'note': 'no time left in the budget'})
+    if balanced and not budget.spent():
+        tolerance = h.minimality_tol * max(abs(best.objective), 1e-12)
+        fixed = solve_extremal(problem.fixed(best.counterweights), budget, fastest=False)
         # no fixed-mode plan found (the budget ran out, or no convergence): not checked
-        passed = bool(fixed.objective >= result.objective - tolerance) if fixed.success \
+        passed = bool(fixed.objective >= best.objective - tolerance) if fixed.success \
             else None
         checks.append({'check': 'fixed-mode optimum at the returned masses',
                        'objective': fixed.objective if fixed.success else None,
@@ -282,28 +310,16 @@ def check_optimality(result, problem, budget):
                        **({} if fixed.success else {'note': fixed.message[:120]})})
         if passed is False:
             best = _better(best, stages.rebalance(fixed, problem, budget), h)
-    if not budget.spent():
-        coarse = result.coarse_solution     # the one the plan started from, if any
-        if coarse is None:
-            coarse = stages.coarse_solve(problem, budget)
-        passed = (None if not coarse.success
-                  else bool(coarse.objective >= best.objective * (1.0 - h.coarse_margin)))
-        checks.append({'check': 'coarse direct solve (multi-start in the masses)',
-                       'objective': coarse.objective if coarse.success else None,
-                       'passed': passed,
-                       **({} if coarse.success else {'note': coarse.message[:120]})})
-        if passed is False:
-            best = _better(best, stages.globalise(problem, budget, coarse=coarse,
-                                                  fastest=False, solve=solve_extremal), h)
-    else:
-        checks.append({'check': 'coarse direct solve', 'passed': None,
+    elif balanced:
+        checks.append({'check': 'fixed-mode optimum at the returned masses', 'passed': None,
                        'note': 'no time left in the budget'})
     best.optimality_check = {'level': 'checked', 'checks': checks,
                              'replaced': best is not result}
     unfinished = [c['check'] for c in checks if c['passed'] is None]
-    if result.mode == 'balanced' and unfinished:
-        return approximate(best, f'the minimality check ({"; ".join(unfinished)}) did not '
-                           'finish')
+    if unfinished:
+        unproven.append(f'the minimality check ({"; ".join(unfinished)}) did not finish')
+    if balanced and unproven:
+        return approximate(best, '; '.join(unproven))
     return best
 
 

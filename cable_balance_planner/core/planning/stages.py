@@ -25,7 +25,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .outcome import at_floor, dense_check, objective_floor, result_of, with_check
-from ..direct.direct import prepare, solve_coarse
+from ..direct.direct import mass_starts, prepare, solve_coarse, solve_coarse_multistart
 from ..indirect.bvp import active_set, mass_kkt
 from ..indirect.continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                                      solve_with_limits)
@@ -272,6 +272,28 @@ def coarse_solve(problem, budget):
                         mc_fixed=problem.mc, intervals=intervals, limits=robot.has_limits,
                         time_limit=budget.left(),
                         start_velocity=problem.ends.start_velocity)
+
+
+def coarse_multistart(problem, budget, masses=()):
+    """
+    Solve the balanced coarse direct problem from several start masses; return the best.
+
+    J(mc) has several basins (the audit found plans 1.8-107 times above the best one, all
+    at lighter masses than the best), so the starts span them: the masses that suit the
+    minimum-jerk motion best (least squares), none, the heaviest (`mass_starts`), the
+    end-effector mass on every cable, and `masses` (e.g. the plan's own). The budget is
+    extended by the time of building the NLP.
+    """
+    robot = problem.robot
+    intervals = problem.coarse_intervals()
+    budget.extend(prepare_coarse(robot, intervals))
+    starts = [*mass_starts(robot, problem.start, problem.goal, problem.final_time, 3),
+              np.full(robot.n_cables, min(robot.mass, robot.counterweight_max)),
+              *[np.asarray(m, dtype=float) for m in masses]]
+    return solve_coarse_multistart(robot, problem.start, problem.goal, problem.final_time,
+                                   starts=np.array(starts), intervals=intervals,
+                                   limits=robot.has_limits, time_limit=budget.left(),
+                                   start_velocity=problem.ends.start_velocity)
 
 
 def solve_constrained(problem, budget, J_ref, guess, ladder=BARRIER_LADDER):
