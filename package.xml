@@ -24,13 +24,14 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
-  <exec_depend>rmw_fastrtps_cpp</exec_depend>
+  <!-- no RMW pinned: the ROS installation's default (or RMW_IMPLEMENTATION) serves -->
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>casadi-pip</exec_depend>
-  <!-- mcap (MCAP recording) has no confirmed rosdep key: it is installed from PyPI by setup.py -->
+  <!-- mcap (MCAP recording, parameter record) has no rosdep key: install it from PyPI
+       (pip install mcap); with record:=false the node runs without it -->
   <!-- mujoco (the simulator, cable_balance_planner.sim and sim_node; extra 'sim', also in
        'test') has no confirmed rosdep key: it is installed from PyPI by setup.py -->
 

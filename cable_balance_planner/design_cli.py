@@ -197,7 +197,7 @@ def plot_tasks(design):
     """Bar chart: per task, J unbalanced, with the recommended masses and the lower bound."""
     import numpy as np
     names = [t.spec.name for t in design.tasks]
-    fig = _figure(max(6.0, 0.45 * len(names) + 2.0), 4.2)
+    fig = _figure(max(6.0, 0.45 * len(names) + 2.0) + 2.5, 4.2)
     ax = fig.subplots()
     x = np.arange(len(names))
     for j, (key, label, color) in enumerate(CASES):
@@ -211,7 +211,8 @@ def plot_tasks(design):
     masses = ', '.join(f'{m:.3f}' for m in design.counterweights)
     ax.set_title(f'J per task\nrecommended counterweights [{masses}] kg')
     ax.grid(True, axis='y', alpha=0.3)
-    ax.legend(fontsize='small')
+    # outside the axes, right of them: over the bars it would hide some of them
+    ax.legend(fontsize='small', loc='upper left', bbox_to_anchor=(1.01, 1.0))
     return fig
 
 

@@ -16,6 +16,8 @@ import os
 
 import numpy as np
 
+from .core.report import fixed
+
 INSTALL_HINT = "pip install 'cable_balance_planner[plot]'"
 # Uniform samples of each plotted curve.
 SAMPLES = 201
@@ -30,6 +32,10 @@ STYLES = {
 COMPONENTS = ('x', 'y', 'z')
 # Camera of the 3-D view, degrees.
 VIEW_ELEVATION, VIEW_AZIMUTH = 18.0, -138.0
+# Legend entry of the grey bands beyond the tension limits.
+OUT_OF_LIMITS = 'beyond the tension limits'
+# Height of the floor (the ground plane of the paper's frame), m: shadows lie on it.
+FLOOR_Z = 0.0
 # Figure names of `write_figures`, in writing order.
 FIGURES = ('position', 'velocity', 'torque', 'tension', 'robot_3d')
 
@@ -147,7 +153,7 @@ def plot_torques(*results, samples=SAMPLES):
         _shade_active(ax, results, i, ('max_torque',))
         ax.set_title(f'pulley {i + 1}')
         ax.set_ylabel(fr'torque $\tau_{{{i + 1}}}$ (N m)')
-    axes[0].legend(loc='best', fontsize='small')
+    _legend_of_all(axes)
     fig.suptitle(f'Pulley torques, {task_title(results[0])}')
     return fig
 
@@ -184,7 +190,7 @@ def plot_tensions(*results, samples=SAMPLES):
             ax.plot([t_min], [T_min], marker='o', markersize=5, linestyle='none',
                     color=STYLES[name]['color'], gid=f'{name}:min')
             late = t_min > 0.75 * result.final_time
-            ax.annotate(f'min {T_min:.2f} N', (t_min, T_min), textcoords='offset points',
+            ax.annotate(f'min {fixed(T_min, ".2f")} N', (t_min, T_min), textcoords='offset points',
                         xytext=(-7 if late else 7, -3), ha='right' if late else 'left',
                         va='top', fontsize='small', color=STYLES[name]['color'],
                         bbox={'facecolor': 'white', 'edgecolor': 'none', 'alpha': 0.8,
@@ -195,19 +201,30 @@ def plot_tensions(*results, samples=SAMPLES):
             ax.axhline(robot.min_tension, color='0.3', linestyle=':', gid='min_tension',
                        label=f'min tension {robot.min_tension:g} N')
             bottom = min(bottom, robot.min_tension - margin)
-            ax.axhspan(bottom - margin, robot.min_tension, color='0.88', zorder=0)
+            ax.axhspan(bottom - margin, robot.min_tension, color='0.88', zorder=0,
+                       gid='beyond:min_tension', label=OUT_OF_LIMITS)
         if np.isfinite(robot.max_tension):
             ax.axhline(robot.max_tension, color='0.3', linestyle='--', gid='max_tension',
                        label=f'max tension {robot.max_tension:g} N')
             top = max(top, robot.max_tension + margin)
-            ax.axhspan(robot.max_tension, top + margin, color='0.88', zorder=0)
+            ax.axhspan(robot.max_tension, top + margin, color='0.88', zorder=0,
+                       gid='beyond:max_tension', label=OUT_OF_LIMITS)
         ax.set_ylim(bottom, top)
         _shade_active(ax, results, i, ('min_tension', 'max_tension'))
         ax.set_title(f'cable {i + 1}')
         ax.set_ylabel(f'tension $T_{{{i + 1}}}$ (N)')
-    axes[0].legend(loc='best', fontsize='small')
+    _legend_of_all(axes)
     fig.suptitle(f'Cable tensions, {task_title(results[0])}')
     return fig
+
+
+def _legend_of_all(axes):
+    """Put on the first axes a legend of every label of all `axes`, each once."""
+    entries = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            entries.setdefault(label, handle)
+    axes[0].legend(list(entries.values()), list(entries), loc='best', fontsize='small')
 
 
 def _shade_active(ax, results, cable, limits):
@@ -218,7 +235,8 @@ def _shade_active(ax, results, cable, limits):
             if arc['limit'] in limits and arc['cable'] == cable + 1:
                 end = max(arc['t_end'], arc['t_start'] + 1e-3 * result.final_time)
                 ax.axvspan(arc['t_start'], end, color=STYLES[name]['color'], alpha=0.15,
-                           zorder=0, gid=f"{name}:active:{arc['limit']}")
+                           zorder=0, gid=f"{name}:active:{arc['limit']}",
+                           label=f'limit active, {name}')
 
 
 def plot_robot(*results, samples=SAMPLES):
@@ -227,9 +245,11 @@ def plot_robot(*results, samples=SAMPLES):
 
     Each counterweight hangs beside its pulley, labelled with its mass, at its height at
     the start (filled square) and at the goal (open square) of the motion:
-    z_i = P_iz - d_i + (L_i - L0_i), d_i the horizontal distance of P_i from the origin
-    (eq. 7, where d_i = 2b/3). The counterweights shown are those of the last plan that has
-    any. Axes are to scale.
+    z_i = c_i + (L_i - L0_i) (eq. 7). The paper leaves the length of the counterweight's
+    cable, and so c_i, open: here it puts the middle of the counterweight's travel during
+    the motion halfway between the floor (z = 0) and the pulley, so that it hangs above the
+    floor. The shadows of the paths and of the frame lie on the floor. The counterweights
+    shown are those of the last plan that has any. Axes are to scale.
 
     Parameters
     ----------
@@ -253,7 +273,7 @@ def plot_robot(*results, samples=SAMPLES):
     low, high = np.min(np.vstack(points), axis=0), np.max(np.vstack(points), axis=0)
     pad = 0.05 * np.max(high - low)
     low, high = low - pad, high + pad
-    floor = low[2]
+    floor = FLOOR_Z
 
     fig = _new_figure(9.0, 7.0, layout=None)
     ax = fig.add_axes((0.0, 0.0, 0.76, 0.94), projection='3d')
@@ -389,7 +409,7 @@ def _plot_components(results, samples, field, quantity, unit):
 
 
 def _counterweight_points(result, trajectory):
-    """Return where the counterweights hang at start and at goal, each shape (n, 3)."""
+    """Return where the counterweights hang at start and at goal, each shape (n, 3) (see plot_robot)."""
     robot = result.robot
     P, L0 = robot.P, robot.L0
     d = np.hypot(P[:, 0], P[:, 1])
@@ -397,9 +417,11 @@ def _counterweight_points(result, trajectory):
     outward[d > 0.0, :2] = P[d > 0.0, :2] / d[d > 0.0, None]
     # The counterweight's cable leaves the pulley on its outer side, 2 r from the inner one.
     beside = P + 2.0 * robot.pulley_radius * outward
+    travel = trajectory.L - L0[:, None]                 # z_i - c_i along the motion
+    c = 0.5 * (FLOOR_Z + P[:, 2]) - 0.5 * (travel.min(axis=1) + travel.max(axis=1))
     at_start, at_goal = beside.copy(), beside.copy()
-    at_start[:, 2] = P[:, 2] - d + (trajectory.L[:, 0] - L0)
-    at_goal[:, 2] = P[:, 2] - d + (trajectory.L[:, -1] - L0)
+    at_start[:, 2] = c + travel[:, 0]
+    at_goal[:, 2] = c + travel[:, -1]
     return at_start, at_goal
 
 

@@ -5,33 +5,36 @@ The README's main job::
 
     .venv/bin/python scripts/demo_path1.py [--record-dir recordings] [--final-time 1.0]
 
-Starts ``cable-balance-planner`` (the node) with ``config/robot.yaml``, sends Path 1 of
-the paper (Table 2) as a ``~/plan_request``, waits for its ``~/plan_status``, prints the
-result table (objectives unbalanced and balanced, reduction, counterweights, minimum
-tension) next to the paper's Tables 3-4, stops the node with SIGINT (which finalizes the
-recording) and prints where the bag is. DDS stays on loopback: the script sets
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and, unless given, a random ``ROS_DOMAIN_ID``
-before anything starts ROS 2.
+Starts ``cable-balance-planner`` (the node) with ``config/robot.yaml``, waits until the
+node says on ``~/ready`` that its model is loaded (on a first run it compiles the model:
+one to a few minutes, as long as it takes while the node runs, at most
+``--ready-timeout``), sends Path 1 of the paper (Table 2) as a ``~/plan_request``, waits
+for its ``~/plan_status`` (at most ``--timeout`` s), prints the result table (objectives
+unbalanced and balanced, reduction, counterweights, minimum tension) next to the paper's
+Tables 3-4, stops the node with SIGINT (which finalizes the recording) and prints where the
+bag is. DDS stays on loopback: the script sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+and keeps a ``ROS_DOMAIN_ID`` that is set (else draws a random one) before anything starts
+ROS 2.
 """
 
 import argparse
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
 import time
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
-os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+from cable_balance_planner.ros.environment import loopback_environment
 
-from builtin_interfaces.msg import Duration  # noqa: E402
+loopback_environment()
+
+from builtin_interfaces.msg import Duration  # noqa: E402, I100 (after the environment)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Transform  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import Bool  # noqa: E402
 from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
 from trajectory_msgs.msg import MultiDOFJointTrajectoryPoint  # noqa: E402
 
@@ -56,12 +59,37 @@ def plan_request(start, goal, final_time):
     return msg
 
 
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def wait_until_ready(node, node_process, timeout):
+    """
+    Spin until the planner publishes ``~/ready`` true; False if it ended or `timeout` passed.
+
+    The node loads its model before it takes requests; on a first run (an empty compile
+    cache) that is the compilation, which takes as long as it takes on this machine.
+    """
+    ready, said = [], False
+    node.create_subscription(Bool, f'{NODE}/ready', lambda msg: ready.append(msg.data),
+                             LATCHED)
+    t0 = time.monotonic()
+    while not (ready and ready[-1]):
+        if node_process.poll() is not None or time.monotonic() - t0 > timeout:
+            return False
+        rclpy.spin_once(node, timeout_sec=0.1)
+        if not said and time.monotonic() - t0 > 5.0:
+            print('waiting for the node to load its model (a first run compiles it, '
+                  'once: about a minute or more) ...', flush=True)
+            said = True
+    print(f'node ready after {time.monotonic() - t0:.1f} s', flush=True)
+    return True
+
+
 def wait_for_status(node, publisher, request, timeout):
     """Publish `request` once the node listens; return the key/values of its status."""
     statuses = []
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    node.create_subscription(DiagnosticArray, f'{NODE}/plan_status', statuses.append, latched)
+    node.create_subscription(DiagnosticArray, f'{NODE}/plan_status', statuses.append, LATCHED)
     deadline = time.monotonic() + timeout
     while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -100,7 +128,9 @@ def main():
     parser.add_argument('--record-dir', default='recordings', help='where the bag goes')
     parser.add_argument('--final-time', type=float, default=1.0, help='motion time tf, s')
     parser.add_argument('--timeout', type=float, default=120.0,
-                        help='seconds to wait for the plan (the first run compiles the model)')
+                        help='seconds to wait for the plan once the node is ready')
+    parser.add_argument('--ready-timeout', type=float, default=1800.0,
+                        help='seconds to wait for the node to load (or compile) its model')
     args = parser.parse_args()
     executable = os.path.join(os.path.dirname(sys.executable), 'cable-balance-planner')
     node_process = subprocess.Popen(
@@ -112,10 +142,15 @@ def main():
     try:
         publisher = client.create_publisher(MultiDOFJointTrajectory, f'{NODE}/plan_request',
                                             10)
+        if not wait_until_ready(client, node_process, args.ready_timeout):
+            raise RuntimeError('the planner node ended or did not get ready within '
+                               f'{args.ready_timeout:g} s (its log is above)')
         status, values = wait_for_status(client, publisher,
                                          plan_request(START, GOAL, args.final_time),
                                          args.timeout)
         print_table(status, values)
+    except (RuntimeError, TimeoutError) as error:
+        print(f'demo_path1.py: error: {error}', file=sys.stderr)
     finally:
         client.destroy_node()
         rclpy.try_shutdown()

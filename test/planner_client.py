@@ -26,7 +26,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Bool, Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from trajectory_msgs.msg import MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import MarkerArray
@@ -50,7 +50,11 @@ LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
 # Generous bounds for a loaded 2-core machine.
 START_TIMEOUT = 60.0
-REPLY_TIMEOUT = 60.0     # a cold compile cache costs ~10 s per robot size
+REPLY_TIMEOUT = 60.0     # once the node is ready: the compile is not in it
+# The node's readiness (~/ready true, 'ready' in its log) comes after its model is loaded:
+# on an empty compile cache after the compile, which takes what it takes on the machine.
+# This is only a last resort: the waits end as soon as the node has ended.
+READY_TIMEOUT = 1800.0
 CALL_RETRY = 15.0        # s: a service call unanswered this long is sent again
 
 
@@ -135,6 +139,10 @@ class NodeProcess:
             time.sleep(0.05)
         return False
 
+    def wait_ready(self, timeout=READY_TIMEOUT):
+        """Wait until the node has loaded its model ('ready' in its log), while it runs."""
+        return self.wait_for_output('ready', timeout)
+
     def stop(self, sig=signal.SIGINT, timeout=30.0):
         """Send `sig` and return the exit code (killing the process after `timeout`)."""
         if self.process.poll() is None:
@@ -201,6 +209,9 @@ class PlannerClient:
         self.subs = [self.node.create_subscription(
             kind, f'{node}/{topic}', self.received[topic].append, LATCHED_SUB_QOS)
             for topic, kind in OUTPUTS.items()]
+        self.ready = []
+        self.ready_sub = self.node.create_subscription(
+            Bool, f'{node}/ready', lambda msg: self.ready.append(msg.data), LATCHED_SUB_QOS)
         self.pubs = {'goal_pose': self.node.create_publisher(PoseStamped, f'{node}/goal_pose',
                                                              REQUEST_QOS),
                      'plan_request': self.node.create_publisher(
@@ -227,12 +238,23 @@ class PlannerClient:
         """Spin for `seconds`."""
         self.spin_until(lambda: False, seconds)
 
-    def wait_ready(self, timeout=START_TIMEOUT):
-        """Wait until the planner's topics and parameter services are connected."""
-        return self.spin_until(lambda: all(
+    def wait_ready(self, timeout=START_TIMEOUT, ready_timeout=READY_TIMEOUT):
+        """
+        Wait until the planner is connected and ready; return whether it is.
+
+        First its topics and parameter services are connected (at most `timeout` s), then
+        it says ``~/ready`` true (its model loaded: after the compile on an empty cache),
+        as long as its ``~/ready`` publisher exists (at most `ready_timeout` s).
+        """
+        connected = self.spin_until(lambda: all(
             p.get_subscription_count() > 0 for p in self.pubs.values()) and all(
             s.get_publisher_count() > 0 for s in self.subs) and
+            self.ready_sub.get_publisher_count() > 0 and
             self.set_client.service_is_ready() and self.get_client.service_is_ready(), timeout)
+        return connected and self.spin_until(
+            lambda: (self.ready and self.ready[-1]) or
+            self.ready_sub.get_publisher_count() == 0, ready_timeout) and bool(
+            self.ready and self.ready[-1])
 
     def send(self, topic, msg, timeout=REPLY_TIMEOUT):
         """

@@ -52,7 +52,7 @@ def test_planner_node_starts_from_lib_with_the_installed_config():
     node = NodeProcess('--params-file', config, '-p', 'record:=false',
                        command=os.path.join(prefix, 'lib', PACKAGE, 'planner_node'))
     try:
-        assert node.wait_for_output('ready'), node.output()
+        assert node.wait_ready(), node.output()
         rc = node.stop(signal.SIGINT)
     finally:
         node.stop(signal.SIGKILL)

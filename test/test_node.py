@@ -311,7 +311,7 @@ def test_node_stays_responsive_while_solving(client):
 def test_clean_shutdown(sig):
     node = NodeProcess('-p', 'record:=false', '-r', f'__ns:=/shutdown_{sig.name.lower()}')
     try:
-        assert node.wait_for_output('ready'), node.output()
+        assert node.wait_ready(), node.output()
         rc = node.stop(sig)
     finally:
         node.stop(signal.SIGKILL)

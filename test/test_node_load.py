@@ -157,7 +157,7 @@ def test_limits_are_answered_at_once_and_sigterm_ends_a_long_solve(context, tmp_
                        '-r', '__ns:=/limits')
     listener = Listener(context, '/limits')
     try:
-        assert listener.wait_ready() and node.wait_for_output('ready'), node.output()
+        assert listener.wait_ready() and node.wait_ready(), node.output()
         listener.pub.publish(plan_request(START, GOAL, TF))
         listener.client.spin_for(1.0)
         rss = node.rss_kb()
@@ -206,7 +206,7 @@ def test_memory_stays_flat_over_300_requests_and_compilation_is_announced(contex
     try:
         assert client.wait_ready(), node.output()
         # (several models, each compiled once: up to a minute or more on a loaded machine)
-        assert node.wait_for_output('ready', 300.0), node.output()
+        assert node.wait_ready(), node.output()
         output = node.output()
         assert 'compiling the model to ' in output
         ready = output.index('ready')

@@ -83,7 +83,7 @@ def test_refused_file_is_one_line_exit_2_from_node_and_cli(tmp_path, name, text,
         2, '', f'cable-balance-plan: error: {expected}\n')
     node = _node(path, tmp_path)
     assert (node.returncode, node.stdout, node.stderr) == (
-        2, '', f'cable_balance_planner: error: {expected}\n')
+        2, '', f'cable-balance-planner: error: {expected}\n')
     assert not os.path.exists(tmp_path / 'recordings')     # nothing started, nothing written
 
 
@@ -94,7 +94,7 @@ def test_rcl_refusal_is_one_line_too(tmp_path):
     node = _node(path, tmp_path)
     assert node.returncode == 2 and node.stdout == ''
     assert node.stderr == (
-        'cable_balance_planner: error: invalid ROS arguments: Failed to parse ROS arguments: '
+        'cable-balance-planner: error: invalid ROS arguments: Failed to parse ROS arguments: '
         f"Couldn't parse params file: '--params-file {path}'. Error: Sequence should be of "
         "same type. Value type 'double' do not belong at line_num 3\n")
 
@@ -169,7 +169,7 @@ def test_namespaced_node_refuses_a_file_without_its_section(tmp_path):
     path = _write(tmp_path, 'cable_balance_planner:\n  ros__parameters:\n    robot: {mass: 4.0}\n')
     node = _node(path, tmp_path, '-r', '__ns:=/robot1')
     assert (node.returncode, node.stderr) == (
-        2, f'cable_balance_planner: error: config {path} must hold '
+        2, f'cable-balance-planner: error: config {path} must hold '
            "'/robot1/cable_balance_planner: ros__parameters: ...' (or the header '/**:'): the "
            'node runs as /robot1/cable_balance_planner\n')
 

@@ -251,3 +251,57 @@ def test_paper_comparison_script_prints_the_table(capsys):
             assert float(row[3]) == paper
             # This planner reproduces the paper's tables to within 1 %.
             assert abs(float(row[4]) - paper) <= 0.01 * paper
+
+
+def test_tension_legend_names_the_grey_bands_and_the_active_limit_band(mpl):
+    robot = RobotParameters(min_tension=5.0, max_tension=40.0, max_torque=0.95)
+    result = plan(*PATH_1, mode='fixed', robot=robot, compare=False)
+    assert result.success and result.active_limits
+    kinds = {a['limit'] for a in result.active_limits}
+    for fig, limits in ((plots.plot_tensions(result, samples=SAMPLES),
+                         {'min_tension', 'max_tension'}),
+                        (plots.plot_torques(result, samples=SAMPLES), {'max_torque'})):
+        labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+        assert len(labels) == len(set(labels))
+        if 'min_tension' in limits:
+            assert plots.OUT_OF_LIMITS in labels
+        if kinds & limits:
+            assert f'limit active, {plots.plan_name(result)}' in labels
+        # every labelled band of any cable is in the legend
+        for ax in fig.axes:
+            for patch in ax.patches:
+                if not patch.get_label().startswith('_'):
+                    assert patch.get_label() in labels
+
+
+def test_robot_view_shadows_lie_on_the_floor_and_counterweights_above_it(mpl, plans):
+    fig = plots.plot_robot(*plans, samples=SAMPLES)
+    (ax,) = fig.axes
+    lines = lines_by_gid(ax)
+    for gid in ('frame:floor', *(f'{plots.plan_name(r)}:floor' for r in plans)):
+        z = np.asarray(lines[gid].get_data_3d()[2])
+        assert np.all(z == 0.0), gid
+    P = plans[1].robot.P
+    for i in range(P.shape[0]):
+        for when in ('start', 'goal'):
+            z = lines[f'counterweight:{when}:{i}'].get_data_3d()[2][0]
+            assert 0.0 < z < P[i, 2], (when, i, z)
+    assert ax.get_zlim()[0] <= 0.0
+
+
+def test_design_legend_does_not_cover_the_bars(mpl):
+    from types import SimpleNamespace
+
+    from cable_balance_planner.design_cli import CASES, plot_tasks
+
+    rng = np.random.default_rng(4)
+    tasks = [SimpleNamespace(spec=SimpleNamespace(name=f'task {k}'),
+                             **{key: float(rng.uniform(0.1, 1.0)) for key, _, _ in CASES})
+             for k in range(8)]
+    fig = plot_tasks(SimpleNamespace(tasks=tasks, counterweights=[0.9, 0.1, 2.0]))
+    fig.canvas.draw()
+    (ax,) = fig.axes
+    legend = ax.get_legend().get_window_extent()
+    bars = [p.get_window_extent() for p in ax.patches]
+    assert bars and not [b for b in bars if legend.overlaps(b)]
+    assert not legend.overlaps(ax.get_window_extent())

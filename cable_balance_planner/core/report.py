@@ -5,6 +5,21 @@ import math
 import numpy as np
 
 
+def fixed(value, spec):
+    """
+    Format `value` with `spec` (e.g. ``'.2f'``); a value that rounds to zero has no sign.
+
+    ``format(-0.001, '.2f')`` is ``'-0.00'``: a tension of -1e-9 N (rounding at a limit)
+    then reads as a slack cable. Here it is ``'0.00'``.
+    """
+    text = format(value, spec)
+    try:
+        zero = float(text) == 0.0
+    except ValueError:          # not a plain number (a unit, a thousands separator)
+        zero = False
+    return text[1:] if zero and text.startswith('-') else text
+
+
 def reduction_percent(result):
     """Reduction of J against the unbalanced robot, percent (NaN if unknown)."""
     J, J0 = result.objective, result.objective_unbalanced
@@ -86,17 +101,19 @@ def format_table(result):
     J0 = result.objective_unbalanced
     lines += [
         f'  objective J unbalanced      {_number(J0, ".4f")} (N m)^2 s',
-        f'  objective J {result.mode:<16s}{result.objective:.4f} (N m)^2 s',
+        f'  objective J {result.mode:<16s}{fixed(result.objective, ".4f")} (N m)^2 s',
         f'  reduction                   {_number(reduction_percent(result), ".1f")} %',
         f'  balance gap                 {_number(result.balance_gap, ".2e")} (J / J_unb)',
         '  counterweights              ' + '  '.join(
-            f'mc{i + 1} = {m:.4f}' for i, m in enumerate(result.counterweights)) + ' kg',
+            f'mc{i + 1} = {fixed(m, ".4f")}' for i, m in enumerate(result.counterweights))
+        + ' kg',
         f'  active bounds               {list(result.active_bounds) or "none"}',
         '  min tension                 ' + '  '.join(
-            f'T{i + 1} = {T:.2f} N @ {t:.3f} s' for i, (T, t) in
+            f'T{i + 1} = {fixed(T, ".2f")} N @ {fixed(t, ".3f")} s' for i, (T, t) in
             enumerate(zip(result.min_tension, result.min_tension_time))),
         '  max |torque|                ' + '  '.join(
-            f'tau{i + 1} = {v:.3f}' for i, v in enumerate(result.max_abs_torque)) + ' N m',
+            f'tau{i + 1} = {fixed(v, ".3f")}' for i, v in enumerate(result.max_abs_torque))
+        + ' N m',
         f'  limits                      {"kept" if result.limits_feasible else "VIOLATED"}'
         f' ({_limits_text(result.robot)})',
         '  active limits               ' + (', '.join(
@@ -123,7 +140,7 @@ def _vector(v):
 
 
 def _number(value, spec):
-    return 'n/a' if value is None or not math.isfinite(value) else format(value, spec)
+    return 'n/a' if value is None or not math.isfinite(value) else fixed(value, spec)
 
 
 def _clean(value):

@@ -276,7 +276,7 @@ def result_values(result):
         values.update(max_abs_torque=result.max_abs_torque,
                       max_tension_per_cable=result.max_tension,
                       limits_feasible=result.limits_feasible,
-                      active_limits=active_limits_text(result.active_limits))
+                      active_limits=active_limits_json(result.active_limits))
     values.update(constrained=result.constrained)
     if result.fastest_feasible_time is not None:
         values.update(fastest_feasible_time=result.fastest_feasible_time)
@@ -299,11 +299,16 @@ def result_values(result):
     return values
 
 
-def active_limits_text(active_limits):
-    """Return the active limits as ``limit:cable:t_start-t_end`` items, '; '-separated."""
-    items = [f"{a['limit']}:{'-' if a['cable'] is None else a['cable']}:"
-             f"{a['t_start']:.3f}-{a['t_end']:.3f}" for a in active_limits]
-    return '; '.join(items) if items else 'none'
+def active_limits_json(active_limits):
+    """
+    Return the active limits as the JSON list of the offline planner's ``active_limits``.
+
+    Objects ``{"limit", "cable", "t_start", "t_end"}``; ``[]`` when none is active.
+    """
+    return json.dumps([{'limit': a['limit'],
+                        'cable': None if a['cable'] is None else int(a['cable']),
+                        't_start': float(a['t_start']), 't_end': float(a['t_end'])}
+                       for a in active_limits])
 
 
 def slack_report(result):

@@ -61,12 +61,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
-from std_msgs.msg import Float64MultiArray, Header
+from std_msgs.msg import Bool, Float64MultiArray, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from . import messages, task_messages
-from .bag_format import PARAMETERS_KEY, PARAMETERS_RECORD, parameters_yaml
+from .node_main import PROG
 from .params import check_command_line, current_values, declare_parameters, ParameterGuard
 from .recording import open_recorder, RecordingHook, RecordingThread
 from ..core.planning.config import NODE_NAME
@@ -93,6 +93,11 @@ OUTPUTS = {'pulley_trajectory': JointTrajectory, 'cable_trajectory': JointTrajec
            'end_effector_trajectory': MultiDOFJointTrajectory, 'end_effector_path': Path,
            'counterweights': Float64MultiArray, 'markers': MarkerArray,
            'plan_status': DiagnosticArray}
+# Published beside the outputs and not recorded: ~/ready (std_msgs/Bool, latched:
+# false until the model is loaded or compiled, then true) and ~/last_plan_status (latched,
+# depth 1: only the newest status, for `ros2 topic echo --once`).
+READY_TOPIC = 'ready'
+LAST_STATUS_TOPIC = 'last_plan_status'
 # Seconds that shutdown gives the plan in progress before it answers it and leaves it.
 SHUTDOWN_GRACE = 3.0
 # Seconds that shutdown waits for the recording to reach the disk, and for readers to
@@ -212,6 +217,10 @@ class PlannerNode(Node):
         self._pubs = {name: self.create_publisher(
             kind, f'~/{name}', STATUS_QOS if name == 'plan_status' else LATCHED_QOS)
             for name, kind in OUTPUTS.items()}
+        self._ready = self.create_publisher(Bool, f'~/{READY_TOPIC}', LATCHED_QOS)
+        self._ready.publish(Bool(data=False))
+        self._last_status = self.create_publisher(DiagnosticArray, f'~/{LAST_STATUS_TOPIC}',
+                                                  LATCHED_QOS)
         self._subs = {name: self.create_subscription(
             kind, f'~/{name}', functools.partial(self._on_request, name), REQUEST_QOS)
             for name, kind in INPUTS.items()}
@@ -249,6 +258,9 @@ class PlannerNode(Node):
         return hook, writer
 
     def _record_parameters(self, writer):
+        # (here, not at the top: with record:=false the node needs no mcap)
+        from .bag_format import PARAMETERS_KEY, PARAMETERS_RECORD, parameters_yaml
+
         writer.add_metadata(PARAMETERS_RECORD,
                             {PARAMETERS_KEY: parameters_yaml(current_values(self))})
 
@@ -312,6 +324,7 @@ class PlannerNode(Node):
         except ValueError:
             pass
         self.get_logger().info('ready')
+        self._ready.publish(Bool(data=True))
 
     def _serve(self, request):
         if request.topic == 'plan_request' and task_messages.is_task_request(request.msg):
@@ -426,6 +439,8 @@ class PlannerNode(Node):
         with self._publish_lock:
             try:
                 self._pubs[name].publish(msg)
+                if name == 'plan_status':
+                    self._last_status.publish(msg)
             except Exception:  # the context may be shut down meanwhile (SIGINT, SIGTERM)
                 if rclpy.ok(context=self.context):
                     raise
@@ -526,7 +541,7 @@ def main(args=None):
     """
     if not os.environ.get('AMENT_PREFIX_PATH'):
         os.environ['AMENT_PREFIX_PATH'] = sys.prefix
-    code = check_command_line(args)     # the parameters file as the offline planner reads it
+    code = check_command_line(args, PROG)   # the parameters file as the offline planner reads it
     if code is not None:
         return code
     # SIGINT and SIGTERM only set an event that the spin loop polls: rclpy's own handlers
@@ -543,13 +558,13 @@ def main(args=None):
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # noqa: B902 - rclpy's RCLError: bad --ros-args, params file
-        print(f'{NODE_NAME}: error: {_first_line(error)}', file=sys.stderr)
+        print(f'{PROG}: error: {_first_line(error)}', file=sys.stderr)
         return 2
     node, code = None, 0
     try:
         node = PlannerNode()
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as error:
-        print(f'{NODE_NAME}: error: invalid parameters: {error}', file=sys.stderr)
+        print(f'{PROG}: error: invalid parameters: {error}', file=sys.stderr)
         code = 2
     try:
         if node is not None:

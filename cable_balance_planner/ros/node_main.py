@@ -12,6 +12,8 @@ import sys
 
 from ..core.planning.config import ALL_PARAMETERS, NODE_NAME
 
+#: The program name that starts every one-line error of the node (``PROG: error: ...``).
+PROG = 'cable-balance-planner'
 #: Valid ROS_DOMAIN_ID values (Fast DDS's port mapping: 7400 + 250 x id + 0..; < 65536).
 DOMAIN_ID_RANGE = (0, 232)
 INSTALL_HINT = "pip install 'cable_balance_planner[ros]'"
@@ -100,7 +102,7 @@ def require_ros(prog):
 def main_entry(argv=None):
     """Console-script entry point; see the module docstring."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    prog = 'cable-balance-planner'
+    prog = PROG
     if {'-h', '--help'} & set(user_args(argv)):
         sys.stdout.write(help_text())
         sys.exit(0)

@@ -159,6 +159,28 @@ def _declare(node, name, default):
     return node.declare_parameter(name, value, descriptor(name), ignore_override=True)
 
 
+def as_declared_floats(parameters):
+    """
+    Return `parameters` with an integer (array) for a double (array) parameter as doubles.
+
+    A pre-set callback (``add_pre_set_parameters_callback``): ``ros2 param set ...
+    final_time 2`` is then accepted as 2.0, as ``-p final_time:=2`` is at start-up
+    (`declare_parameters`). Other types and names pass unchanged.
+    """
+    out = []
+    for parameter in parameters:
+        kind = (parameter_type(ALL_PARAMETERS[parameter.name][0])
+                if parameter.name in ALL_PARAMETERS and parameter.name not in DYNAMIC
+                else None)
+        if kind == Parameter.Type.DOUBLE and parameter.type_ == Parameter.Type.INTEGER:
+            parameter = Parameter(parameter.name, kind, float(parameter.value))
+        elif (kind == Parameter.Type.DOUBLE_ARRAY
+              and parameter.type_ == Parameter.Type.INTEGER_ARRAY):
+            parameter = Parameter(parameter.name, kind, [float(v) for v in parameter.value])
+        out.append(parameter)
+    return out
+
+
 def check_command_line(args=None, prog=NODE_NAME, err=None):
     """
     Check the ROS arguments of the node's command line before ``rclpy.init``.
@@ -310,6 +332,7 @@ class ParameterGuard:
 
         """
         self._node, self._on_change = node, on_change
+        node.add_pre_set_parameters_callback(as_declared_floats)
         node.add_on_set_parameters_callback(self.on_set)
         node.add_post_set_parameters_callback(self.post_set)
 

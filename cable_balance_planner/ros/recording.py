@@ -118,13 +118,21 @@ def open_recorder(record_dir, logger, factory=None):
             from .recorder import BagRecorder as factory
         recorder = factory(record_dir, NODE_NAME)
     except ImportError as error:
-        logger.error(f'recording is not available ({error}); planning without it')
+        logger.error(missing_module_text(error))
         return None
     except OSError as error:
         logger.error(f'cannot record to {record_dir}: {error}; planning without recording')
         return None
     logger.info(f'recording to {recorder.bag_path}')
     return recorder
+
+
+def missing_module_text(error):
+    """Return the one line that says what to install for a recording ImportError."""
+    module = (getattr(error, 'name', None) or 'mcap').split('.')[0]
+    return (f'recording is not available: the Python package {module} is missing ({error}); '
+            f'install it (pip install {module}) or start the node with -p record:=false; '
+            'planning without recording')
 
 
 @dataclass

@@ -658,11 +658,13 @@ def classify(request):
     rec = request.recorded
     if rec is None:
         return 'no status'
+    message, solver_status = rec.message, rec.values.get('status', '')
+    if not rec.ok and message.startswith('bad request'):
+        return 'malformed'          # a malformed task too: refused, not a task to skip
     if request.task:
         return 'task'
     if rec.ok:
         return 'plan'
-    message, solver_status = rec.message, rec.values.get('status', '')
     if 'dropped' in message or 'queue full' in message:
         return 'dropped'
     if 'shut down' in message:          # not planned, or not finished, at shutdown

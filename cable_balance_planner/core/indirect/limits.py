@@ -79,10 +79,6 @@ N_LIM = 12
 # 10-20 s, whose first solve from a coarse guess then needs 300-1000 nodes or fails.
 FLOOR_OMEGA_TF = 200.0
 FLOOR_OMEGA_MAX = 40.0
-# Compiler flags of the limits library: its Jacobian is ~40000 instructions, which gcc -O2
-# takes 85 s to compile; these take ~18 s and run 1.4x slower than -O2 (3x faster than -O0).
-LIMITS_CFLAGS = ('-O1', '-fno-tree-dominator-opts', '-fno-tree-fre', '-fno-tree-pre',
-                 '-fno-gcse')
 # Names of the limit kinds, in the order of `LimitKinds` and of `margins`.
 KIND_NAMES = ('min_tension', 'max_tension', 'max_torque', 'min_height')
 
@@ -156,7 +152,7 @@ def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
 
 
 # Names of the compiled functions of `_limit_functions`.
-FUNCTION_NAMES = ('affine', 'kkt_jac', 'f', 'f_jac', 'trajectory')
+FUNCTION_NAMES = ('affine', 'kkt_jac', 'f', 'f_jac', 'f_jac_rest', 'trajectory')
 
 
 def load_law(n):
@@ -169,7 +165,7 @@ def _limit_functions(n):
     """Compiled functions of the constrained system for n cables (loaded from the cache)."""
     files = [__file__, dynamics.__file__, codegen.__file__]
     return compile_functions(lambda: _build_limit_functions(n), f'cbp_limits_{n}',
-                             cflags=LIMITS_CFLAGS, names=FUNCTION_NAMES, key_files=files)
+                             names=FUNCTION_NAMES, key_files=files)
 
 
 def _limit_expressions(n):
@@ -208,9 +204,11 @@ def _build_limit_functions(n):
                                                ca.jacobian(H_tau, e.mc),
                                                ca.jacobian(e.g, e.y), ca.jacobian(e.g, e.mc)])),
         ca.Function('f', e.args, [e.f]),
-        ca.Function('f_jac', e.args, ca.cse([ca.jacobian(e.f, e.y), ca.jacobian(e.f, e.tau),
-                                             ca.jacobian(e.f, e.lam),
-                                             ca.jacobian(e.f, e.mc)])),
+        # the Jacobian of f in two functions, two translation units that compile at once
+        # (24.7k and 18.5k instructions; one would be 43k, 25 s of CPU at -O1)
+        ca.Function('f_jac', e.args, [ca.jacobian(e.f, e.y)]),
+        ca.Function('f_jac_rest', e.args, [ca.jacobian(e.f, e.tau), ca.jacobian(e.f, e.lam),
+                                           ca.jacobian(e.f, e.mc)]),
         ca.Function('trajectory', e.args,
                     [e.X_ddot, e.tau, cable_lengths(X, e.robot), J @ X_dot, L_ddot,
                      pulley_angles(X, e.robot),
@@ -602,7 +600,7 @@ class ConstrainedSystem:
                 # the exact law's multipliers (zero where the barrier law holds, D zero
                 # where the exact law does)
                 dlam[:, rows] += x[:, n:]
-        f_y, f_tau, f_lam, f_mc = self._fns['f_jac'](*args)
+        (f_y,), (f_tau, f_lam, f_mc) = self._fns['f_jac'](*args), self._fns['f_jac_rest'](*args)
         df = np.concatenate([f_y, f_mc], axis=2) + f_tau @ dtau + f_lam @ dlam
         return df[:, :, :n_y].transpose(1, 2, 0), df[:, :, n_y:].transpose(1, 2, 0)
 

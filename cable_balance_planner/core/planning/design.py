@@ -322,6 +322,7 @@ def parse_workload(document, source='workload'):
                 raise ValueError('workload: box must be {min: [x, y, z], max: [x, y, z]}')
             box = (box['min'], box['max'])
         random_moves = RandomMoves(**{**spec, 'box': box})
+        _check_region_fields(spec)
         if not isinstance(random_moves.seed, int) or isinstance(random_moves.seed, bool):
             raise ValueError(f'workload: seed must be an integer, got {random_moves.seed!r}')
         if random_moves.region == 'box' and box is not None:
@@ -332,6 +333,19 @@ def parse_workload(document, source='workload'):
             if np.any(corners[0] > corners[1]):
                 raise ValueError('workload: box: min must be <= max in every coordinate')
     return tasks, random_moves
+
+
+def _check_region_fields(spec):
+    """Refuse the fields of one region given with the other (``region: hull`` with a box)."""
+    region = spec.get('region', RandomMoves.region)
+    if region == 'hull' and 'box' in spec:
+        raise ValueError('workload: box: given with region hull (the default); a box needs '
+                         'region: box, the hull takes margin (and z)')
+    if region == 'box':
+        extra = [key for key in ('margin', 'z') if key in spec]
+        if extra:
+            raise ValueError(f'workload: {extra[0]}: only for region hull; region box '
+                             'samples its box: {min: [x, y, z], max: [x, y, z]}')
 
 
 def _point_or_raw(p):

@@ -305,30 +305,33 @@ def load_models(robot):
     """
     Return the CanonicalSystem and RobotModel of `robot`, the limits' functions loaded too.
 
-    The first call for a number of cables compiles the model once (5-60 s; cached on
-    disk): `codegen` logs it. With limits, the exact law's library is built here too, so
-    that no plan's time budget pays for it, and the limits' library, the largest, is built
-    in a second thread meanwhile, so that two compilers run at once; its constructor is
-    then called again, which loads the built functions from their cache or raises what
-    went wrong.
+    The first call for a number of cables compiles the model once (cached on disk):
+    `codegen` logs it. With limits, the exact law's and the limits' libraries are built
+    here too, so that no plan's time budget pays for them. Each library is built in a
+    thread of its own, all at once (each build runs its compilers in parallel, largest
+    function first; benchmarks/bench_compile.py); the constructors are then called again,
+    which load the built functions from their cache or raise what went wrong.
     """
-    builder = None
+    builds = [lambda: CanonicalSystem(robot), lambda: RobotModel(robot)]
     if robot.has_limits:
-        builder = threading.Thread(target=_build_quietly, args=(robot,),
-                                   name='cbp-limits-build', daemon=True)
+        builds += [lambda: ConstrainedSystem(robot, 1.0, 1.0),
+                   lambda: load_law(robot.n_cables)]
+    builders = [threading.Thread(target=_build_quietly, args=(build,),
+                                 name='cbp-library-build', daemon=True) for build in builds]
+    for builder in builders:
         builder.start()
-    system, model = CanonicalSystem(robot), RobotModel(robot)
-    if builder is not None:
-        load_law(robot.n_cables)
+    for builder in builders:
         builder.join()
+    system, model = CanonicalSystem(robot), RobotModel(robot)
+    if robot.has_limits:
         ConstrainedSystem(robot, 1.0, 1.0)
     return system, model
 
 
-def _build_quietly(robot):
-    """Build the limits' functions of `robot`; an error is raised again by the caller."""
+def _build_quietly(build):
+    """Call `build` (a library's loader); an error is raised again by the caller."""
     try:
-        ConstrainedSystem(robot, 1.0, 1.0)
+        build()
     except Exception:   # noqa: B902 (load_models calls the constructor again and raises it)
         pass
 
