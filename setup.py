@@ -37,9 +37,9 @@ exec "$py" -c 'import sys; from {module} import {func}; sys.exit({func}())' "$@"
 # package, sets it to the venv when it is unset, in every Python of a venv (nothing outside
 # one, and nothing when it is set): so `ros2 ...` works in the venv without a setup script.
 AMENT_PTH = 'cable_balance_planner_ament.pth'
-AMENT_PTH_LINE = ("import os, sys; sys.prefix != sys.base_prefix and not "
-                  "os.environ.get('AMENT_PREFIX_PATH') and "
-                  "os.environ.__setitem__('AMENT_PREFIX_PATH', sys.prefix)\n")
+AMENT_PTH_LINE = ('import os, sys; sys.prefix != sys.base_prefix and not '
+                  'os.environ.get("AMENT_PREFIX_PATH") and '
+                  'os.environ.__setitem__("AMENT_PREFIX_PATH", sys.prefix)\n')
 
 
 class BuildPy(build_py):

@@ -9,7 +9,9 @@ Every library a first plan of the paper's robot needs (``cbp_model_n``,
 ``cbp_canonical_n``, ``cbp_limits_n``, ``cbp_law_n``, ``cbp_pdas``) is built one after
 the other into an empty cache of its own (``CABLE_BALANCE_PLANNER_CACHE`` set to a fresh
 temporary folder, removed afterwards), each in a fresh Python process, and its wall time
-printed: building the CasADi expressions, generating and compiling the C code. Then
+printed (building the CasADi expressions, generating and compiling the C code), with the
+CPU seconds of the compilers (``os.times`` of the children: what the build costs, much
+less dependent on the machine's load than the wall time). Then
 ``load_models`` (what the node's warm-up and a first plan call) is timed the same way: the
 libraries of one robot together, with whatever parallelism the code uses.
 
@@ -28,11 +30,9 @@ import argparse
 import json
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 # What each library's step runs in a fresh interpreter (the cache folder comes from the
 # environment); it prints one JSON object: the seconds and the library files it left.
@@ -55,8 +55,10 @@ import json, os, time
 t0 = time.perf_counter()
 {code}
 seconds = time.perf_counter() - t0
+times = os.times()
 files = sorted(os.listdir(os.environ['CABLE_BALANCE_PLANNER_CACHE']))
-print(json.dumps({{'seconds': seconds, 'files': files}}))
+print(json.dumps({{'seconds': seconds, 'cpu': times.children_user + times.children_system,
+                  'files': files}}))
 """
 RUN_TIME = """
 import json, statistics, time
@@ -104,7 +106,7 @@ def run_step(code, cache, env):
 
 def compile_times(n, env, keep):
     """
-    Return library name -> (seconds, files) for each library, each on an empty cache.
+    Return library name -> (wall s, compilers' CPU s, files) of each library, empty caches.
 
     The cache of the last step (all libraries of the paper's robot) is left in `keep`.
     """
@@ -113,7 +115,7 @@ def compile_times(n, env, keep):
         cache = tempfile.mkdtemp(prefix='cbp_bench_cache_')
         try:
             step = run_step(STEP.format(code=code.format(n=n)), cache, env)
-            out[name.format(n=n)] = (step['seconds'], step['files'])
+            out[name.format(n=n)] = (step['seconds'], step['cpu'], step['files'])
         finally:
             if name == list(LIBRARIES)[-1]:
                 shutil.rmtree(keep, ignore_errors=True)
@@ -143,9 +145,9 @@ def main():
     try:
         print(f'load average at start {os.getloadavg()[0]:.1f}, {args.load} busy processes '
               f'of this benchmark, {os.cpu_count()} CPUs')
-        print(f'\n{"library (empty cache)":28s} {"wall s":>8s}  files left in the cache')
-        for name, (seconds, files) in compile_times(args.cables, env, cache).items():
-            print(f'{name:28s} {seconds:8.1f}  {", ".join(files)}', flush=True)
+        print(f'\n{"library (empty cache)":28s} {"wall s":>8s} {"cpu s":>8s}  files left')
+        for name, (seconds, cpu, files) in compile_times(args.cables, env, cache).items():
+            print(f'{name:28s} {seconds:8.1f} {cpu:8.1f}  {", ".join(files)}', flush=True)
         if not args.no_run_time:
             print(f'\n{"evaluation, " + str(args.nodes) + " nodes":28s} {"us/call":>8s}')
             for name, us in run_times(args.nodes, args.repeat, env, cache).items():

@@ -409,7 +409,7 @@ def _plot_components(results, samples, field, quantity, unit):
 
 
 def _counterweight_points(result, trajectory):
-    """Return where the counterweights hang at start and at goal, each shape (n, 3) (see plot_robot)."""
+    """Return where the counterweights hang at start and at goal, each (n, 3): `plot_robot`."""
     robot = result.robot
     P, L0 = robot.P, robot.L0
     d = np.hypot(P[:, 0], P[:, 1])

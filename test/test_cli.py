@@ -26,8 +26,13 @@ TRAJECTORY_KEYS = {'t', 'position', 'velocity', 'acceleration', 'torque', 'tensi
                    'pulley_angle', 'cable_length'}
 
 
+# A first plan of a robot size compiles its libraries (minutes on a loaded machine, on an
+# empty cache): the bound is for a hung process, not for the plan.
+TIMEOUT = 1800
+
+
 def run(*args):
-    return subprocess.run([PLAN, *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([PLAN, *args], capture_output=True, text=True, timeout=TIMEOUT)
 
 
 def test_console_script_is_installed():
@@ -194,7 +199,7 @@ def test_core_imports_no_rclpy():
             'bad = [m for m in sys.modules if m.split(".")[0] in ("rclpy", "rosidl_runtime_py")]\n'
             'assert not bad, bad\n')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                          timeout=120)
+                          timeout=TIMEOUT)
     assert proc.returncode == 0, proc.stderr
 
 
@@ -214,7 +219,7 @@ def test_closed_pipe_ends_quietly():
     assert proc.stdout.read(10) == b'{"status":'
     proc.stdout.close()     # the JSON (about 3 MB) does not fit in the pipe
     err = proc.stderr.read()
-    assert (proc.wait(timeout=120), err) == (141, b'')
+    assert (proc.wait(timeout=TIMEOUT), err) == (141, b'')
 
 
 DOC = os.path.join(HERE, '..', 'doc', 'cli.md')

@@ -9,6 +9,7 @@ workload region with the other region's fields, and the figures' legends and flo
 
 import os
 import random
+import re
 import shutil
 import subprocess
 import sys
@@ -139,7 +140,8 @@ def test_the_result_table_prints_no_minus_zero():
     result.min_tension = result.min_tension.copy()
     result.min_tension[1] = -3e-9           # a tension a rounding below the limit 0 N
     table = format_table(result)
-    assert 'T2 = 0.00 N' in table and '-0.00' not in table
+    assert 'T2 = 0.00 N' in table
+    assert not re.search(r'(^|[\s=(\[,])-0\.0+(?!\d)', table), table     # no -0.00 anywhere
 
 
 @pytest.mark.parametrize('workload, message', [
@@ -153,7 +155,7 @@ def test_the_result_table_prints_no_minus_zero():
 ])
 def test_a_region_with_the_other_regions_fields_is_refused(workload, message):
     document = {'workload': {'moves': 3, 'final_time': [1.0, 1.5], **workload}}
-    with pytest.raises(ValueError, match=f'^{message}'):
+    with pytest.raises(ValueError, match=f'^{re.escape(message)}'):
         parse_workload(document, 'w.yaml')
 
 

@@ -145,10 +145,10 @@ def _hide_mcap(tmp_path):
 @pytest.mark.parametrize('record', ['false', 'true'])
 def test_node_without_mcap(context, tmp_path, record):
     node = NodeProcess('-p', f'record:={record}', '-p', f'record_dir:={tmp_path / "rec"}',
-                       '-r', f'__ns:=/nomcap_{record}',
+                       '-r', f'__ns:=/hidden_{record}',
                        env={'PYTHONPATH': _hide_mcap(tmp_path)}, cwd=tmp_path)
-    c = PlannerClient(context, node=f'/nomcap_{record}/cable_balance_planner',
-                      name=f'cbp_nomcap_client_{record}')
+    c = PlannerClient(context, node=f'/hidden_{record}/cable_balance_planner',
+                      name=f'cbp_hidden_client_{record}')
     try:
         assert c.wait_ready(ready_timeout=READY_TIMEOUT), node.output()
         reply = c.send('plan_request', plan_request(OUTSIDE, (0.0, 0.0, 0.5), 1.0))

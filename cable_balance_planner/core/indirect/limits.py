@@ -600,7 +600,8 @@ class ConstrainedSystem:
                 # the exact law's multipliers (zero where the barrier law holds, D zero
                 # where the exact law does)
                 dlam[:, rows] += x[:, n:]
-        (f_y,), (f_tau, f_lam, f_mc) = self._fns['f_jac'](*args), self._fns['f_jac_rest'](*args)
+        (f_y,) = self._fns['f_jac'](*args)
+        f_tau, f_lam, f_mc = self._fns['f_jac_rest'](*args)
         df = np.concatenate([f_y, f_mc], axis=2) + f_tau @ dtau + f_lam @ dlam
         return df[:, :, :n_y].transpose(1, 2, 0), df[:, :, n_y:].transpose(1, 2, 0)
 
