@@ -212,7 +212,7 @@ def test_requests_are_queued_and_served_in_order(client):
 @pytest.mark.parametrize('name, value, match', [
     ('mode', 'foo', 'mode must be one of balanced, fixed'),
     ('sample_rate', -1.0, 'out of range'),
-    ('final_time', 2, 'Wrong parameter type'),
+    ('final_time', 'two', 'Wrong parameter type'),
     ('start_position', [0.0, 0.0, 2.0], 'outside the workspace'),
     ('counterweights', [1.0, 2.0], 'counterweights must be empty or 3 values'),
     ('robot.mass', -1.0, 'mass must be finite and > 0'),
