@@ -18,7 +18,8 @@ libraries of one robot together, with whatever parallelism the code uses.
 The run-time part times the evaluations a BVP solve makes most (``fun_jac`` and ``fun``
 of the canonical system and of the constrained system, exact law, on ``--nodes`` mesh
 nodes), median over ``--repeat`` calls, so that a change of compiler flags shows what it
-costs at run time.
+costs at run time (CPU time of the calling process, so that the machine's load counts
+less; ``--run-time-only`` uses the libraries of the usual cache).
 
 ``--load K`` starts K busy processes (``python -c 'while 1: pass'``) for the whole run and
 ends them by their PID afterwards: a loaded machine, as on a shared 2-core computer.
@@ -81,9 +82,9 @@ for name, system in (('canonical', CanonicalSystem(robot)),
         fn(y, mc)
         times = []
         for _ in range({repeat}):
-            t0 = time.perf_counter()
+            t0 = time.process_time()        # CPU time: less dependent on the load
             fn(y + 1e-9 * len(times), mc)
-            times.append(time.perf_counter() - t0)
+            times.append(time.process_time() - t0)
         out[f'{{name}} {{what}}'] = statistics.median(times) * 1e6
 print(json.dumps(out))
 """
@@ -124,9 +125,14 @@ def compile_times(n, env, keep):
     return out
 
 
-def run_times(nodes, repeat, env, cache):
-    """Return evaluation name -> median microseconds per call (with the libraries built)."""
-    return run_step(RUN_TIME.format(nodes=nodes, repeat=repeat), cache, env)
+def run_times(nodes, repeat, env, cache=None):
+    """Return evaluation name -> median CPU microseconds per call (libraries built)."""
+    code = RUN_TIME.format(nodes=nodes, repeat=repeat)
+    if cache is None:           # the usual cache of the environment
+        done = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                              text=True, check=True)
+        return json.loads(done.stdout.strip().splitlines()[-1])
+    return run_step(code, cache, env)
 
 
 def main():
@@ -137,6 +143,8 @@ def main():
     parser.add_argument('--nodes', type=int, default=100, help='mesh nodes per evaluation')
     parser.add_argument('--repeat', type=int, default=200, help='evaluations per timing')
     parser.add_argument('--no-run-time', action='store_true', help='compile times only')
+    parser.add_argument('--run-time-only', action='store_true',
+                        help='run times only, with the libraries of the usual cache')
     args = parser.parse_args()
     env = dict(os.environ)
     env.pop('CABLE_BALANCE_PLANNER_JIT', None)
@@ -145,16 +153,20 @@ def main():
     try:
         print(f'load average at start {os.getloadavg()[0]:.1f}, {args.load} busy processes '
               f'of this benchmark, {os.cpu_count()} CPUs')
-        print(f'\n{"library (empty cache)":28s} {"wall s":>8s} {"cpu s":>8s}  files left')
-        for name, (seconds, cpu, files) in compile_times(args.cables, env, cache).items():
-            print(f'{name:28s} {seconds:8.1f} {cpu:8.1f}  {", ".join(files)}', flush=True)
+        if args.run_time_only:
+            cache = None
+        else:
+            print(f'\n{"library (empty cache)":28s} {"wall s":>8s} {"cpu s":>8s}  files left')
+            for name, (seconds, cpu, files) in compile_times(args.cables, env, cache).items():
+                print(f'{name:28s} {seconds:8.1f} {cpu:8.1f}  {", ".join(files)}', flush=True)
         if not args.no_run_time:
             print(f'\n{"evaluation, " + str(args.nodes) + " nodes":28s} {"us/call":>8s}')
             for name, us in run_times(args.nodes, args.repeat, env, cache).items():
                 print(f'{name:28s} {us:8.0f}')
         print(f'\nload average at end {os.getloadavg()[0]:.1f}')
     finally:
-        shutil.rmtree(cache, ignore_errors=True)
+        if cache is not None:
+            shutil.rmtree(cache, ignore_errors=True)
         for process in busy:
             process.kill()
             process.wait()

@@ -60,8 +60,8 @@ def prebuild(cables=DEFAULT_CABLES, log=print):
         system, _ = load_models(regular_robot(n) if n != 3 else RobotParameters())
         compiled = system._fns['f_jac'].function.class_name() == 'External'
         ok = ok and compiled
-        log(f'{n} cables: {"compiled" if compiled else "NOT compiled (interpreted)"} '
-            f'in {time.perf_counter() - t0:.1f} s, cache {codegen.cache_dir()}')
+        log(f'{n} cables: {"compiled libraries" if compiled else "NOT compiled (interpreted)"}'
+            f' ready after {time.perf_counter() - t0:.1f} s, cache {codegen.cache_dir()}')
     return ok
 
 
