@@ -47,9 +47,13 @@ LIBRARIES = {
     'cbp_law_{n}': 'from cable_balance_planner.core.indirect.limits import load_law as f; '
                    'f({n})',
     'cbp_pdas': 'from cable_balance_planner.core.indirect.pdas import compiled as f; f()',
-    'load_models (all)': 'from cable_balance_planner.core.planning.planner import load_models;'
-                         ' from cable_balance_planner import paper_robot;'
-                         ' load_models(paper_robot())',
+    # (planning.problem since the planner's split; planning.planner before it)
+    'load_models (all)': 'try:\n'
+                         ' from cable_balance_planner.core.planning.problem import load_models\n'
+                         'except ImportError:\n'
+                         ' from cable_balance_planner.core.planning.planner import load_models\n'
+                         'from cable_balance_planner import paper_robot\n'
+                         'load_models(paper_robot())',
 }
 STEP = """
 import json, os, time

@@ -22,8 +22,17 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TEST_DIR = os.path.join(ROOT, 'test')
-EXECUTABLES = {'plan': 'cable-balance-plan', 'planner_node': 'cable-balance-planner',
-               'replay': 'cable-balance-replay', 'design': 'cable-balance-design'}
+
+
+def _executables():
+    """Return ros2 run name -> console script of setup.py's EXECUTABLES."""
+    with open(os.path.join(ROOT, 'setup.py')) as stream:
+        pairs = re.findall(r"'(cable-balance-[a-z]+)': \('([a-z_]+)'", stream.read())
+    assert pairs
+    return {exe: script for script, exe in pairs}
+
+
+EXECUTABLES = _executables()
 
 
 # --- the DDS environment -------------------------------------------------------------------

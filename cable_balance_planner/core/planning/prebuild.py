@@ -6,7 +6,7 @@ Build the compiled libraries of common robot sizes ahead of the first plan.
     python -m cable_balance_planner.core.planning.prebuild [--cables 3 4 6]
 
 For each number of cables n, builds into the compile cache (`core.model.codegen`) every
-library a plan with the default limits uses (`planner.load_models`: the model, the
+library a plan with the default limits uses (`problem.load_models`: the model, the
 canonical system, the limits and the exact law), as the node's warm-up and the first plan
 of that size would; a library already in the cache is only loaded. The libraries depend
 on n alone (a robot's numbers are inputs), so one build serves every robot of that size.
@@ -21,7 +21,7 @@ import math
 import sys
 import time
 
-from .planner import load_models
+from .problem import load_models
 from ..model import codegen
 from ..model.robot import RobotParameters
 
