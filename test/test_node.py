@@ -15,7 +15,7 @@ import time
 from cable_balance_planner.core.planning.pipeline import plan
 import numpy as np
 from planner_client import check_installed_copy, goal_pose, NodeProcess, plan_request
-from planner_client import PLAN_OUTPUTS, PlannerClient, rclpy_context
+from planner_client import PLAN_OUTPUTS, PlannerClient, rclpy_context, READY_TIMEOUT
 import pytest
 
 START, GOAL, TF = (0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0     # paper Path 1
@@ -363,8 +363,10 @@ def test_invalid_start_up_parameters_exit_2(args, match):
 def test_four_cable_robot_from_parameters(client):
     square = [-1.0, -1.0, 1.5, 1.0, -1.0, 1.5, 1.0, 1.0, 1.5, -1.0, 1.0, 1.5]
     with parameters(client, {'robot.anchors': square}):
+        # the first four-cable request may compile that size's libraries (minutes on a
+        # loaded machine, on an empty cache): not in the reply's time bound
         reply = client.send('plan_request', plan_request((0.2, -0.2, 0.8), (-0.2, 0.2, 0.5),
-                                                         TF))
+                                                         TF), timeout=READY_TIMEOUT)
     assert reply.level == 'OK', reply.status.message
     names = ['pulley_1', 'pulley_2', 'pulley_3', 'pulley_4']
     assert reply.outputs['pulley_trajectory'].joint_names == names
