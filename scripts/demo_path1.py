@@ -9,12 +9,24 @@ Starts ``cable-balance-planner`` (the node) with ``config/robot.yaml``, waits un
 node says on ``~/ready`` that its model is loaded (on a first run it compiles the model:
 one to a few minutes, as long as it takes while the node runs, at most
 ``--ready-timeout``), sends Path 1 of the paper (Table 2) as a ``~/plan_request``, waits
-for its ``~/plan_status`` (at most ``--timeout`` s), prints the result table (objectives
-unbalanced and balanced, reduction, counterweights, minimum tension) next to the paper's
-Tables 3-4, stops the node with SIGINT (which finalizes the recording) and prints where the
-bag is. DDS stays on loopback: the script sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
-and keeps a ``ROS_DOMAIN_ID`` that is set (else draws a random one) before anything starts
-ROS 2.
+for its ``~/plan_status`` (at most ``--timeout`` s) and prints the result table
+(objectives unbalanced and balanced, reduction, counterweights, minimum tension) next to
+the paper's Tables 3-4.
+
+Then, unless ``--no-sim``, it executes the plan in the simulator
+(``scripts/demo_execution.py``; the planner runs with ``stamp_policy:=zero`` for it):
+``cable-balance-sim`` with the plan's counterweights and start runs the planner's
+``~/pulley_trajectory``; the script prints the executed tracking error (max over [0, tf],
+at tf, and held at tf + 0.5 s, mm) and the measured against planned tensions (max abs N
+and relative %, per cable) next to their bounds (1 mm; 1 % or 0.1 N), and writes
+``<record-dir>/execution.png`` (with matplotlib; without it one line says the figure is
+skipped).
+
+Finally it stops the node with SIGINT (which finalizes the recording) and prints where the
+bag is. Exit code 0 if the plan succeeded, the execution (if any) ran to its end and the
+nodes exited cleanly, else 1. DDS stays on loopback: the script sets
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and keeps a ``ROS_DOMAIN_ID`` that is set
+(else draws a random one) before anything starts ROS 2.
 """
 
 import argparse
@@ -30,6 +42,7 @@ from cable_balance_planner.ros.environment import loopback_environment
 loopback_environment()
 
 from builtin_interfaces.msg import Duration  # noqa: E402, I100 (after the environment)
+from demo_execution import execute_plan  # noqa: E402 (scripts/, next to this script)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Transform  # noqa: E402
 import rclpy  # noqa: E402
@@ -122,23 +135,48 @@ def print_table(status, values):
     print(f'{"solve time ms":24s} {float(values["solve_time_ms"]):14.1f}')
 
 
+def planner_arguments(args):
+    """Return the planner node's extra arguments: stamp 0 (start on receipt) to execute."""
+    return [] if args.no_sim else ['-p', 'stamp_policy:=zero']
+
+
+def execute(client, status, values, args):
+    """Execute a successful plan in the simulator (`demo_execution`); {} if not run."""
+    if args.no_sim or status.level != b'\x00':
+        return {}
+    return execute_plan(client, values, ROOT, os.path.abspath(args.record_dir),
+                        real_time_factor=args.real_time_factor)
+
+
+def execution_ok(execution):
+    """Whether the execution (if any) ran to its end and the simulator exited cleanly."""
+    return 'failed' not in execution and execution.get('sim_exit_code', 0) == 0
+
+
 def main():
     """Run the demo; return the exit code."""
     parser = argparse.ArgumentParser(description='Plan the paper Path 1 through the node.')
     parser.add_argument('--record-dir', default='recordings', help='where the bag goes')
     parser.add_argument('--final-time', type=float, default=1.0, help='motion time tf, s')
+    parser.add_argument('--no-sim', action='store_true',
+                        help='plan only: do not execute the plan in the simulator')
+    parser.add_argument('--real-time-factor', type=float, default=1.0,
+                        help='simulated seconds per wall-clock second (below 1: more samples '
+                             'on a loaded machine)')
     parser.add_argument('--timeout', type=float, default=120.0,
                         help='seconds to wait for the plan once the node is ready')
     parser.add_argument('--ready-timeout', type=float, default=1800.0,
                         help='seconds to wait for the node to load (or compile) its model')
     args = parser.parse_args()
+    if not 0.0 < args.real_time_factor < float('inf'):
+        parser.error(f'--real-time-factor must be finite and > 0, got {args.real_time_factor:g}')
     executable = os.path.join(os.path.dirname(sys.executable), 'cable-balance-planner')
     node_process = subprocess.Popen(
         [executable, '--ros-args', '--params-file', os.path.join(ROOT, 'config', 'robot.yaml'),
-         '-p', f'record_dir:={os.path.abspath(args.record_dir)}'])
+         '-p', f'record_dir:={os.path.abspath(args.record_dir)}'] + planner_arguments(args))
     rclpy.init()
     client = rclpy.create_node('cable_balance_planner_demo')
-    status, values = None, {}
+    status, values, execution = None, {}, {}
     try:
         publisher = client.create_publisher(MultiDOFJointTrajectory, f'{NODE}/plan_request',
                                             10)
@@ -149,6 +187,7 @@ def main():
                                          plan_request(START, GOAL, args.final_time),
                                          args.timeout)
         print_table(status, values)
+        execution = execute(client, status, values, args)
     except (RuntimeError, TimeoutError) as error:
         print(f'demo_path1.py: error: {error}', file=sys.stderr)
     finally:
@@ -159,7 +198,8 @@ def main():
     print(f'\nrecording: {values.get("recording", "none")} (node exit code {code})')
     if 'recording' in values:
         print(f'replay it:  cable-balance-replay --replan {values["recording"]}')
-    return 0 if status is not None and status.level == b'\x00' and code == 0 else 1
+    ok = status is not None and status.level == b'\x00' and code == 0
+    return 0 if ok and execution_ok(execution) else 1
 
 
 if __name__ == '__main__':
