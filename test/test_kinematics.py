@@ -72,7 +72,7 @@ def test_velocity_is_the_derivative_of_the_position_map(n):
 
 
 def test_least_squares_point_of_slightly_noisy_lengths():
-    """n > 3: lengths off by 0.1 mm give the least-squares point, close to the true one."""
+    """With n > 3, lengths off by 0.1 mm give the least-squares point, close to the true one."""
     robot = ROBOTS[4]
     rng = np.random.default_rng(7)
     X, _ = workspace_states(robot, 1, seed=7)[0]

@@ -16,9 +16,10 @@ Outputs (doc/node.md, "Topics"): a sampled `Trajectory` of a `PlanResult` become
 
 Every function takes the header (stamp and frame) from its caller, so that all outputs of
 one plan share it. Points are the uniform samples of the trajectory: ``time_from_start`` is
-t rounded to the nanosecond. The motion is rest to rest (eq. 29), so the velocities of the
-first and last point are set to exactly zero, as joint_trajectory_controller expects of the
-last point; everything else is the solver's value.
+t rounded to the nanosecond. The motion ends at rest (eq. 29), so the velocities of the last
+point are set to exactly zero, as joint_trajectory_controller expects, and so are those of
+the first point of a plan that starts at rest (`published_rates`; a plan with a start
+velocity keeps it); everything else is the solver's value.
 
 Inputs: `parse_goal_pose` and `parse_plan_request` turn requests into positions and a motion
 time, raising ValueError with a message that says what is wrong.
@@ -48,6 +49,9 @@ END_EFFECTOR_JOINT = 'end_effector'
 STATUS_NAME = 'cable_balance_planner: plan'
 # Label of the one dimension of ~/counterweights: one value per cable, kg.
 COUNTERWEIGHT_LABEL = 'cable'
+# Largest start speed component (m/s) of a plan that starts at rest: the boundary residual
+# of a rest start (solver.bc_tol); a plan with a start velocity has a larger one.
+REST_SPEED = 1e-7
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR}
 
@@ -90,10 +94,20 @@ def to_seconds(stamp):
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def _at_rest_ends(rates):
-    """Return a copy of `rates` (k, m) with the first and last column exactly zero."""
+def starts_at_rest(trajectory):
+    """Whether a sampled plan starts at rest: |X_dot(0)| <= `REST_SPEED` (no start velocity)."""
+    return bool(np.max(np.abs(trajectory.X_dot[:, 0])) <= REST_SPEED)
+
+
+def published_rates(rates, trajectory):
+    """
+    Return a copy of `rates` (k, m) of `trajectory` as published: the ends at rest exactly.
+
+    The last column is zero (every plan ends at rest), the first too unless the plan has
+    a start velocity (`starts_at_rest`).
+    """
     rates = np.array(rates, dtype=float)
-    rates[:, [0, -1]] = 0.0
+    rates[:, [0, -1] if starts_at_rest(trajectory) else [-1]] = 0.0
     return rates
 
 
@@ -151,7 +165,8 @@ def pulley_trajectory(header, trajectory, fields=JOINT_FIELDS):
     trajectory_msgs.msg.JointTrajectory
 
     """
-    values = {'positions': trajectory.beta, 'velocities': _at_rest_ends(trajectory.beta_dot),
+    values = {'positions': trajectory.beta,
+              'velocities': published_rates(trajectory.beta_dot, trajectory),
               'accelerations': trajectory.beta_ddot, 'effort': trajectory.tau}
     fields = check_fields(fields)
     return joint_trajectory(header, joint_names('pulley', trajectory.tau.shape[0]),
@@ -161,13 +176,13 @@ def pulley_trajectory(header, trajectory, fields=JOINT_FIELDS):
 def cable_trajectory(header, trajectory):
     """Return ~/cable_trajectory: cable lengths L (eq. 2), their rates, tensions T (eq. 15)."""
     return joint_trajectory(header, joint_names('cable', trajectory.T.shape[0]), trajectory.t, {
-        'positions': trajectory.L, 'velocities': _at_rest_ends(trajectory.L_dot),
+        'positions': trajectory.L, 'velocities': published_rates(trajectory.L_dot, trajectory),
         'accelerations': trajectory.L_ddot, 'effort': trajectory.T})
 
 
 def end_effector_trajectory(header, trajectory):
     """Return ~/end_effector_trajectory: positions X, velocities and accelerations."""
-    X_dot = _at_rest_ends(trajectory.X_dot)
+    X_dot = published_rates(trajectory.X_dot, trajectory)
     points = [MultiDOFJointTrajectoryPoint(
         transforms=[Transform(translation=Vector3(x=x, y=y, z=z))],
         velocities=[Twist(linear=Vector3(x=vx, y=vy, z=vz))],

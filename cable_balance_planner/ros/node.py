@@ -65,7 +65,7 @@ from std_msgs.msg import Bool, Float64MultiArray, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from . import messages, task_messages
+from . import measured_state, messages, replanning, task_messages
 from .node_main import PROG
 from .params import check_command_line, current_values, declare_parameters, ParameterGuard
 from .recording import open_recorder, RecordingHook, RecordingThread
@@ -119,6 +119,7 @@ class Task:
 
     waypoints: tuple
     times: tuple
+    start_velocity: tuple = (0.0, 0.0, 0.0)
 
     @property
     def duration(self):
@@ -152,9 +153,11 @@ def parse_task(topic, msg, params):
                     (0.0, float(params['final_time'])))
     if task_messages.is_task_request(msg):          # K + 1 > 2 points: a task of K moves
         waypoints, times = task_messages.parse_task_request(msg, params['frame_id'])
+        replanning.request_start_velocity(msg, task=True)
         return Task(tuple(waypoints), tuple(np.concatenate([[0.0], np.cumsum(times)])))
     start, goal, final_time = messages.parse_plan_request(msg, params['frame_id'])
-    return Task((start, goal), (0.0, final_time))
+    return Task((start, goal), (0.0, final_time),
+                tuple(replanning.request_start_velocity(msg)))
 
 
 def check_limits(task, params):
@@ -214,6 +217,8 @@ class PlannerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._config = declare_parameters(self)
         self._start = np.array(self._config.params['start_position'], dtype=float)
+        self._measured = measured_state.MeasuredState(self._config.params['joint_states_topic'])
+        self._published = None          # replanning.PublishedPlan of the last publication
         self._pubs = {name: self.create_publisher(
             kind, f'~/{name}', STATUS_QOS if name == 'plan_status' else LATCHED_QOS)
             for name, kind in OUTPUTS.items()}
@@ -224,6 +229,7 @@ class PlannerNode(Node):
         self._subs = {name: self.create_subscription(
             kind, f'~/{name}', functools.partial(self._on_request, name), REQUEST_QOS)
             for name, kind in INPUTS.items()}
+        self._joint_states = measured_state.subscribe(self, self._measured.topic, self._measured)
         self._bridge = _LogBridge(self.get_logger())
         logging.getLogger('cable_balance_planner').addHandler(self._bridge)
         logging.getLogger('cable_balance_planner').setLevel(logging.INFO)
@@ -332,16 +338,25 @@ class PlannerNode(Node):
         config = self._config
         p = config.params
         start, goal = request.task.waypoints
-        start = self._start if start is None else start
+        now = self._now_ns()
+        try:
+            start = replanning.Start(start, np.array(request.task.start_velocity), 'request') \
+                if start is not None else replanning.goal_start(
+                    p, config.robot, self._start, self._measured, self._published, now)
+        except ValueError as error:
+            self._answer(request, 'ERROR', str(error))
+            return
         try:
             counterweights = (p['counterweights'] or None) if p['mode'] == 'fixed' else None
-            result = plan(start, goal, request.task.duration, mode=p['mode'],
+            result = plan(start.position, goal, request.task.duration, mode=p['mode'],
                           counterweights=counterweights, robot=config.robot, compare=False,
-                          **config.options.__dict__)
+                          **replanning.plan_arguments(start, config.options, now))
         except ValueError as error:
             self._answer(request, 'ERROR', f'bad request: {error}')
             return
         values = messages.result_values(result)
+        if self._missed_splice(request, start, values):
+            return
         if not result.has_plan:
             self._answer(request, 'ERROR', f'plan failed ({result.status}): {result.message}',
                          values)
@@ -354,7 +369,10 @@ class PlannerNode(Node):
         if request.answered:            # given up at shutdown meanwhile
             return
         trajectory = result.sample_rate(p['sample_rate'])
-        header = Header(stamp=self._stamp(p['stamp_policy']), frame_id=p['frame_id'])
+        if self._missed_splice(request, start, values):
+            return
+        header = Header(stamp=self._stamp(p['stamp_policy'], start.splice_ns),
+                        frame_id=p['frame_id'])
         self._publish_plan(header, result, trajectory, p['pulley_trajectory_fields'])
         self._start = result.goal.copy()
         notes = [] if slack is None else [f'WARNING {slack}']
@@ -363,9 +381,19 @@ class PlannerNode(Node):
         compare_ms = (self._compare(result, config, notes)
                       if p['compare'] and result.success else 0.0)
         values = messages.result_values(result)
-        values.update(compare_time_ms=compare_ms, samples=trajectory.t.size)
+        values.update(compare_time_ms=compare_ms, samples=trajectory.t.size,
+                      start_source=start.source, start_velocity=start.velocity)
         self._answer(request, 'WARN' if slack or not result.success else 'OK',
                      '; '.join([_describe(result)] + notes), values, header)
+
+    def _missed_splice(self, request, start, values):
+        """Answer a plan in motion not ready by its splice time (ERROR); return if it was."""
+        now = self._now_ns()
+        if replanning.in_time(start, now):
+            return False
+        self._answer(request, 'ERROR', replanning.late_message(
+            start, now, self._config.params['replan_margin']), values)
+        return True
 
     def _compare(self, result, config, notes):
         """Set result.objective_unbalanced; return the time it took, ms."""
@@ -384,6 +412,7 @@ class PlannerNode(Node):
         self._publish('end_effector_path', messages.end_effector_path(header, trajectory))
         self._publish('counterweights', messages.counterweights_array(result.counterweights))
         self._publish('markers', messages.plan_markers(header, result, trajectory))
+        self._published = replanning.PublishedPlan.of(header, self._now_ns(), trajectory)
 
     # All threads -----------------------------------------------------------------------
 
@@ -452,7 +481,9 @@ class PlannerNode(Node):
         if self._writer is not None:
             self._writer.write(topic, msg, self._now_ns())
 
-    def _stamp(self, policy):
+    def _stamp(self, policy, splice_ns=None):
+        if splice_ns is not None:       # a plan in motion: stamped with its splice time
+            return Time(sec=splice_ns // 1_000_000_000, nanosec=splice_ns % 1_000_000_000)
         return Time() if policy == 'zero' else self.get_clock().now().to_msg()
 
     def _now_ns(self):

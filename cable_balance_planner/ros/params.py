@@ -30,7 +30,7 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.parameter import Parameter
 
 from ..core.planning.config import ALL_PARAMETERS, check_task, config_from_params, NODE_NAME
-from ..core.planning.config import read_params_file, STAMP_POLICIES
+from ..core.planning.config import read_params_file, STAMP_POLICIES, START_SOURCES
 from ..core.result import MODES
 
 __all__ = ['check_command_line', 'check_domain_id', 'check_task', 'declare_parameters',
@@ -42,6 +42,8 @@ FLOAT_RANGES = {
     'solver.time_budget': (0.0, 600.0),
     'solver.balance_tolerance': (0.0, 1.0),
     'max_final_time': (0.0, 1e6),
+    'state_timeout': (0.0, 3600.0),
+    'replan_margin': (0.0, 60.0),
 }
 INTEGER_RANGES = {
     'solver.max_nodes': (10, 1_000_000),
@@ -50,8 +52,8 @@ INTEGER_RANGES = {
     'queue_size': (1, 10_000),
     'max_samples': (2, 100_000_000),
 }
-# The recording is one bag per node run: chosen at start-up.
-READ_ONLY = ('record', 'record_dir')
+# Chosen at start-up: the recording is one bag per node run; the joint states' subscription.
+READ_ONLY = ('record', 'record_dir', 'joint_states_topic')
 # Largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits (Fast DDS port mapping).
 MAX_DOMAIN_ID = 232
 # One double or an array of doubles (one per cable): checked by config_from_params.
@@ -59,6 +61,7 @@ DYNAMIC = ('robot.max_torque',)
 CONSTRAINTS = {
     'mode': 'one of: ' + ', '.join(MODES),
     'stamp_policy': 'one of: ' + ', '.join(STAMP_POLICIES),
+    'start_source': 'one of: ' + ', '.join(START_SOURCES),
     'counterweights': 'empty, or one value >= 0 per cable',
     'start_position': 'x, y, z inside the workspace',
     'robot.anchors': 'empty, or 3 n values (n >= 3)',

@@ -38,7 +38,7 @@ MAX_HALVINGS = 30
 
 @lru_cache(maxsize=None)
 def _angle_functions(n):
-    """CasADi function (X, theta) -> (beta (n,), d(beta)/dX (n, 3)) for n cables, eq. (5)."""
+    """Return the CasADi function (X, theta) -> (beta (n,), d(beta)/dX (n, 3)) for n cables, eq. (5)."""
     robot, theta = symbolic_robot(n)
     X = ca.SX.sym('X', 3)
     beta = pulley_angles(X, robot)
@@ -54,6 +54,7 @@ def angles_and_jacobian(X, robot):
     X : array_like, shape (3,)
         End-effector position, m.
     robot : RobotParameters
+        The robot.
 
     Returns
     -------
@@ -106,6 +107,7 @@ def forward_position(beta, robot, guess=None, tolerance=LENGTH_TOLERANCE):
     beta : array_like, shape (n,)
         Pulley angles, rad (eq. 5: zero at the origin, growing as the cable shortens).
     robot : RobotParameters
+        The robot.
     guess : array_like, shape (3,), optional
         Where to start (the last known position); default `initial_position`.
     tolerance : float
@@ -170,6 +172,7 @@ def forward_velocity(X, beta_dot, robot, tolerance=RATE_TOLERANCE):
     beta_dot : array_like, shape (n,)
         Pulley rates, rad/s.
     robot : RobotParameters
+        The robot.
     tolerance : float
         Largest accepted cable-rate residual r |d(beta)/dX X_dot - beta_dot|, m/s.
 
@@ -203,6 +206,7 @@ def forward_kinematics(beta, beta_dot, robot, guess=None):
     beta, beta_dot : array_like, shape (n,)
         Pulley angles (rad) and rates (rad/s), eq. (5).
     robot : RobotParameters
+        The robot.
     guess : array_like, shape (3,), optional
         Start of the position iteration.
 

@@ -47,6 +47,8 @@ PARAMETERS_METADATA = 'cable_balance_planner.parameters'
 PARAMETERS_KEY = 'yaml'
 # Header stamp policies of the node's outputs; fields of a ~/pulley_trajectory point.
 STAMP_POLICIES = ('plan_time', 'zero')
+# Where a goal_pose starts (parameter start_source).
+START_SOURCES = ('auto', 'measured', 'last_goal')
 JOINT_FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
 # Parameters that every rclpy node declares: accepted in a file, not used by the planner.
 ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -112,6 +114,15 @@ TASK_PARAMETERS = {
     'queue_size': (10, 'requests that may wait while a plan is solved; more get an ERROR'),
     'max_final_time': (60.0, 'largest tf a request may ask for, s; a longer one gets an ERROR'),
     'max_samples': (100000, 'largest number of points of one plan (tf x sample_rate + 1)'),
+    # Closed loop (node only): the measured state and replanning in motion.
+    'start_source': ('auto', "start of a goal_pose: 'measured' (the joint state), 'last_goal' "
+                             "(the end of the last plan) or 'auto' (measured once a joint "
+                             'state has been received, last_goal until then)'),
+    'joint_states_topic': ('/joint_states', 'sensor_msgs/JointState topic of the pulley angles '
+                                            'and rates (joints pulley_1..n); set at start-up'),
+    'state_timeout': (0.5, 'a measured state older than this is refused (ERROR), s'),
+    'replan_margin': (0.1, 'a goal received while a trajectory executes is planned from its '
+                           'state this far ahead and stamped so, s'),
 }
 ALL_PARAMETERS = {**{k: v[1:] for k, v in ROBOT_PARAMETERS.items()},
                   **{k: v[1:] for k, v in SOLVER_PARAMETERS.items()}, **TASK_PARAMETERS}
@@ -327,6 +338,20 @@ def check_task(config):
     size = p['queue_size']
     if isinstance(size, bool) or not isinstance(size, int) or size < 1:
         raise ValueError(f'queue_size must be an integer >= 1, got {size!r}')
+    check_closed_loop(p)
+
+
+def check_closed_loop(p):
+    """Check start_source, joint_states_topic, state_timeout and replan_margin."""
+    if p['start_source'] not in START_SOURCES:
+        raise ValueError(f"start_source must be one of {', '.join(START_SOURCES)}, got "
+                         f"{p['start_source']!r}")
+    if not isinstance(p['joint_states_topic'], str) or not p['joint_states_topic']:
+        raise ValueError('joint_states_topic must be a non-empty topic name')
+    if not _finite(p['state_timeout']) or p['state_timeout'] <= 0.0:
+        raise ValueError(f"state_timeout must be finite and > 0 s, got {p['state_timeout']!r}")
+    if not _finite(p['replan_margin']) or p['replan_margin'] < 0.0:
+        raise ValueError(f"replan_margin must be finite and >= 0 s, got {p['replan_margin']!r}")
 
 
 def check_fields(fields):
