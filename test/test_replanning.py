@@ -31,7 +31,7 @@ PARAMS = {'start_source': 'measured', 'state_timeout': 0.5, 'replan_margin': 0.1
 
 
 def joint_state(X=X_M, X_dot=(0.0, 0.0, 0.0), stamp_ns=0, names=None):
-    """A JointState of the paper robot at X moving at X_dot (beta_dot = d(beta)/dX X_dot)."""
+    """Return a JointState of the paper robot at X moving at X_dot (eq. 5 and its rate)."""
     beta, dbeta_dX = angles_and_jacobian(X, ROBOT)
     msg = JointState(name=names or ['pulley_1', 'pulley_2', 'pulley_3'],
                      position=beta.tolist(), velocity=(dbeta_dX @ X_dot).tolist())

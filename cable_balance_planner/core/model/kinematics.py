@@ -38,7 +38,7 @@ MAX_HALVINGS = 30
 
 @lru_cache(maxsize=None)
 def _angle_functions(n):
-    """Return the CasADi function (X, theta) -> (beta (n,), d(beta)/dX (n, 3)) for n cables, eq. (5)."""
+    """Return the function (X, theta) -> (beta (n,), d(beta)/dX (n, 3)) of n cables, eq. (5)."""
     robot, theta = symbolic_robot(n)
     X = ca.SX.sym('X', 3)
     beta = pulley_angles(X, robot)
