@@ -13,7 +13,7 @@ import inspect
 import math
 
 from builtin_interfaces.msg import Time
-from cable_balance_planner.core.planning.planner import plan
+from cable_balance_planner import plan
 import numpy as np
 from numpy_model import lengths_jacobian
 from planner_client import check_installed_copy, goal_pose, NodeProcess, PLAN_OUTPUTS

@@ -8,9 +8,9 @@ each start_source, the plan_request start velocity.
 """
 
 from builtin_interfaces.msg import Time
+from cable_balance_planner import plan
 from cable_balance_planner.core.model.kinematics import angles_and_jacobian
 from cable_balance_planner.core.model.robot import paper_robot
-from cable_balance_planner.core.planning.planner import plan
 from cable_balance_planner.ros import messages
 from cable_balance_planner.ros.measured_state import MeasuredState, pulley_state, uses_measured
 from cable_balance_planner.ros.node import parse_task
