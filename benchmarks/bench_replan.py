@@ -5,9 +5,9 @@ Starts the installed ``cable-balance-planner`` with ``start_source:=measured``,
 ``compare:=false``, ``record:=false`` (and ``replan_margin`` from ``--margin``), and motor
 drivers that track perfectly (`ideal_drivers.IdealDrivers`: ``/joint_states`` is the
 commanded state of the published ``~/pulley_trajectory``, as joint_trajectory_controller
-commands it). After a first goal from rest, it sends seeded random goals of the workspace
-at ``--rate`` Hz for ``--duration`` s, each arriving while the last trajectory executes,
-and prints:
+commands it). After a first goal from rest, it sends seeded random goals
+at ``--rate`` Hz for ``--duration`` s (a moving target: each within 0.12 m of the last,
+`ideal_drivers.goal_walk`), each arriving while the last trajectory executes, and prints:
 
 - the replanning latency, goal published -> its ``~/pulley_trajectory`` received, p50 / p99
   (ms), and the node's solve time p50 (ms);
@@ -34,6 +34,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 
 START = (0.5, -0.3, 1.1)
 NODE = '/cable_balance_planner'
+OK = b'\x00'           # DiagnosticStatus.OK, as rclpy gives a level
 
 
 def percentile(values, q):
@@ -45,22 +46,6 @@ def percentile(values, q):
     return ordered[low] + (ordered[high] - ordered[low]) * (k - low)
 
 
-def random_goals(count, seed):
-    """Seeded random goals of the paper robot's workspace, 0.3-1.2 m high."""
-    import numpy as np
-    from cable_balance_planner.core.model.robot import paper_robot
-
-    robot, rng, goals = paper_robot(), np.random.default_rng(seed), []
-    while len(goals) < count:
-        X = rng.uniform([-0.6, -0.45, 0.3], [0.6, 0.8, 1.2])
-        try:
-            robot.check_position(X)
-        except ValueError:
-            continue
-        goals.append(X)
-    return goals
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     parser.add_argument('--rate', type=float, default=10.0, help='goals per second')
@@ -70,6 +55,7 @@ def main():
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--domain-id', type=int, default=144)
     parser.add_argument('--executable', default=None)
+    parser.add_argument('--log', action='store_true', help="print the node's log")
     args = parser.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
@@ -91,11 +77,14 @@ def main():
         process.send_signal(2)
         process.wait(30)
     report(args, *rows)
+    if args.log:
+        log.seek(0)
+        print(log.read())
 
 
 def run(args):
     """Send the goals; return (latencies ms, solve ms, statuses, splice jumps)."""
-    from ideal_drivers import IdealDrivers, splice_jumps
+    from ideal_drivers import goal_walk, IdealDrivers, splice_jumps
     from numpy_model import lengths_jacobian
     import numpy as np
     from planner_client import goal_pose, LATCHED_SUB_QOS, PlannerClient, rclpy_context
@@ -116,14 +105,15 @@ def run(args):
             LATCHED_SUB_QOS)
         assert client.wait_ready(120.0), 'planner not connected'
         client.spin_for(1.0)                                  # the drivers' state arrives
-        first = client.send('goal_pose', goal_pose(random_goals(1, args.seed + 1000)[0]))
+        goals = goal_walk(robot, START, int(round(args.rate * args.duration)) + 1, args.seed)
+        first = client.send('goal_pose', goal_pose(goals[0]))
         assert first.level == 'OK', first.status.message
         client.spin_for(0.3)                                  # in motion
         count = int(round(args.rate * args.duration))
         sent = []
         before = len(client.received['plan_status'])
         t_next = time.perf_counter()
-        for goal in random_goals(count, args.seed):
+        for goal in goals[1:]:
             client.spin_until(lambda: time.perf_counter() >= t_next, 10.0)
             sent.append(time.perf_counter())
             client.sent += 1
@@ -144,7 +134,7 @@ def run(args):
         latencies, solve = [], []
         for k in range(count):
             status, values, stamp = statuses[first_id + k]
-            if status.level == 0 and stamp in arrivals:
+            if status.level == OK and stamp in arrivals:
                 latencies.append((arrivals[stamp] - sent[k]) * 1e3)
                 solve.append(float(values['solve_time_ms']))
         jumps = splice_jumps(drivers.trajectories)
@@ -160,7 +150,7 @@ def report(args, latencies, solve, statuses, jumps):
     """Print the table."""
     in_motion = sum(1 for s, v, _ in statuses if v.get('start_source') == 'splice')
     missed = sum(1 for s, _, _ in statuses if 'not published' in s.message)
-    failed = sum(1 for s, _, _ in statuses if s.level != 0) - missed
+    failed = sum(1 for s, _, _ in statuses if s.level != OK) - missed
     print(f'goals: {len(statuses)} at {args.rate:g} Hz for {args.duration:g} s, '
           f'replan_margin {args.margin:g} s, final_time {args.final_time:g} s')
     print(f'planned in motion: {in_motion}; missed splice: {missed}; other failures: {failed}')
@@ -172,7 +162,7 @@ def report(args, latencies, solve, statuses, jumps):
         print(f'splices: {len(jumps)}; largest jump: angle {max(j[0] for j in jumps):.2e} rad, '
               f'rate {max(j[1] for j in jumps):.2e} rad/s')
     for status, values, _ in statuses:
-        if status.level != 0:
+        if status.level != OK:
             print(f'  request {values["request_id"]}: {status.message}')
 
 

@@ -136,3 +136,23 @@ def splice_jumps(trajectories):
         jumps.append((float(np.max(np.abs(new.positions[0] - beta))),
                       float(np.max(np.abs(new.velocities[0] - beta_dot)))))
     return jumps
+
+
+def goal_walk(robot, start, count, seed, step=0.12):
+    """
+    Return seeded goals of a moving target: each within `step` m of the last.
+
+    Inside the workspace of `robot`, 0.4-1.2 m high, the first within `step` of `start`.
+    """
+    rng = np.random.default_rng(seed)
+    goals, X = [], np.array(start, dtype=float)
+    while len(goals) < count:
+        candidate = X + rng.uniform(-step, step, 3)
+        try:
+            robot.check_position(candidate)
+        except ValueError:
+            continue
+        if 0.4 <= candidate[2] <= 1.2:
+            X = candidate
+            goals.append(X)
+    return goals

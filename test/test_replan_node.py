@@ -12,7 +12,8 @@ import inspect
 
 from cable_balance_planner import plan
 from cable_balance_planner.core.model.robot import paper_robot
-from ideal_drivers import IdealDrivers, splice_jumps
+from diagnostic_msgs.msg import DiagnosticStatus
+from ideal_drivers import goal_walk, IdealDrivers, splice_jumps
 import numpy as np
 from numpy_model import lengths_jacobian
 from planner_client import check_installed_copy, goal_pose, NodeProcess, PlannerClient
@@ -32,22 +33,6 @@ def angles(X):
     return (np.linalg.norm(ROBOT.P, axis=1) - L) / ROBOT.pulley_radius
 
 
-def goal_walk(count, seed, step=0.12):
-    """Seeded goals, each within `step` m of the last, inside the workspace, 0.4-1.2 m high."""
-    rng = np.random.default_rng(seed)
-    goals, X = [], START.copy()
-    while len(goals) < count:
-        candidate = X + rng.uniform(-step, step, 3)
-        try:
-            ROBOT.check_position(candidate)
-        except ValueError:
-            continue
-        if 0.4 <= candidate[2] <= 1.2:
-            X = candidate
-            goals.append(X)
-    return goals
-
-
 @pytest.fixture(scope='module')
 def client():
     check_installed_copy()
@@ -64,7 +49,7 @@ def client():
 
 
 def test_goals_at_10_hz_are_all_spliced_without_a_jump(client):
-    goals = goal_walk(31, seed=3)
+    goals = goal_walk(ROBOT, START, 31, seed=3)
     first = client.send('goal_pose', goal_pose(goals[0]))
     assert first.level == 'OK' and first.values['start_source'] == 'measured', \
         first.status.message
@@ -86,7 +71,7 @@ def test_goals_at_10_hz_are_all_spliced_without_a_jump(client):
     replies = statuses()
     for request_id in range(first_id, first_id + len(goals) - 1):
         status, values = replies[request_id]
-        assert status.level == 0, f'request {request_id}: {status.message}'
+        assert status.level == DiagnosticStatus.OK, f'request {request_id}: {status.message}'
         assert values['start_source'] == 'splice', f'request {request_id}: not in motion'
     client.spin_for(1.5)                               # the last motion ends
     trajectories = client.drivers.trajectories
