@@ -14,10 +14,11 @@ import math
 
 from builtin_interfaces.msg import Time
 from cable_balance_planner import plan
+from geometry_msgs.msg import Twist, Vector3
 import numpy as np
 from numpy_model import lengths_jacobian
 from planner_client import check_installed_copy, goal_pose, NodeProcess, PLAN_OUTPUTS
-from planner_client import PlannerClient, rclpy_context
+from planner_client import plan_request, PlannerClient, rclpy_context
 import pytest
 from sensor_msgs.msg import JointState
 
@@ -213,3 +214,22 @@ def _state(point):
         t, v = point.transforms[0].translation, point.velocities[0].linear
         return np.array([t.x, t.y, t.z]), np.array([v.x, v.y, v.z])
     return np.array(point.positions), np.array(point.velocities)
+
+
+@pytest.mark.skipif(not HAS_START_VELOCITY, reason='plan() has no start_velocity yet')
+def test_plan_request_start_velocity_is_its_first_point_velocity(client, drivers):
+    """points[0].velocities[0].linear: the plan starts there, at that velocity."""
+    drivers.hold()          # the measured state does not move a plan_request's start
+    v0 = np.array([0.1, 0.05, -0.08])
+    msg = plan_request(START, GOAL, 1.0)
+    msg.points[0].velocities = [Twist(linear=Vector3(x=v0[0], y=v0[1], z=v0[2]))]
+    reply = client.send('plan_request', msg)
+    assert reply.level == 'OK', reply.status.message
+    assert reply.values['start_source'] == 'request'
+    position, velocity = first_point(reply)
+    np.testing.assert_allclose(position, START, atol=1e-12)
+    np.testing.assert_allclose(velocity, v0, atol=1e-9)
+    reference = plan(START, GOAL, 1.0, start_velocity=v0, compare=False)
+    assert float(reply.values['objective']) == pytest.approx(reference.objective, rel=1e-6)
+    pulley = reply.outputs['pulley_trajectory'].points[0]
+    np.testing.assert_allclose(pulley.velocities, angles(START, v0)[1], atol=1e-8)
