@@ -188,12 +188,11 @@ def test_goal_start_by_source(published):
 def test_plan_arguments():
     from cable_balance_planner.core.indirect.bvp import SolverOptions
     options = SolverOptions()
-    rest = plan_arguments(Start(X_M, np.zeros(3), 'measured'), options, 0)
+    rest = plan_arguments(Start(X_M, np.zeros(3), 'measured'), options)
     assert rest == options.__dict__                     # a rest start is today's call
-    moving = plan_arguments(Start(X_M, np.array([0.0, 0.1, 0.0]), 'splice', 2 * S + 5),
-                            options, 2 * S - 300_000_000)
-    assert moving['start_velocity'].tolist() == [0.0, 0.1, 0.0]
-    assert moving['time_budget'] == pytest.approx(0.3)
+    moving = plan_arguments(Start(X_M, np.array([0.0, 0.1, 0.0]), 'splice', 2 * S), options)
+    assert moving.pop('start_velocity').tolist() == [0.0, 0.1, 0.0]
+    assert moving == options.__dict__
 
 
 def request_with_velocity(velocity, points=2):

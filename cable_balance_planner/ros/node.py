@@ -338,11 +338,11 @@ class PlannerNode(Node):
         config = self._config
         p = config.params
         start, goal = request.task.waypoints
-        now = self._now_ns()
         try:
             start = replanning.Start(start, np.array(request.task.start_velocity), 'request') \
-                if start is not None else replanning.goal_start(
-                    p, config.robot, self._start, self._measured, self._published, now)
+                if start is not None else replanning.goal_start(p, config.robot, self._start,
+                                                                self._measured, self._published,
+                                                                self._now_ns())
         except ValueError as error:
             self._answer(request, 'ERROR', str(error))
             return
@@ -350,7 +350,7 @@ class PlannerNode(Node):
             counterweights = (p['counterweights'] or None) if p['mode'] == 'fixed' else None
             result = plan(start.position, goal, request.task.duration, mode=p['mode'],
                           counterweights=counterweights, robot=config.robot, compare=False,
-                          **replanning.plan_arguments(start, config.options, now))
+                          **replanning.plan_arguments(start, config.options))
         except ValueError as error:
             self._answer(request, 'ERROR', f'bad request: {error}')
             return

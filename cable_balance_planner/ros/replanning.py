@@ -26,7 +26,6 @@ counts from the publication time.
 """
 
 from dataclasses import dataclass
-import math
 
 import numpy as np
 
@@ -156,12 +155,15 @@ def goal_start(params, robot, last_goal, measured, published, now_ns):
     return Start(X, X_dot, 'measured')
 
 
-def plan_arguments(start, options, now_ns):
+def plan_arguments(start, options):
     """
     Return the keyword arguments of `plan` for a plan from `start`.
 
-    ``start_velocity`` only when it is not zero (a rest start is today's call), and for a
-    splice a ``time_budget`` cut to the time left until the splice.
+    The node's solver options, and ``start_velocity`` when it is not zero (a rest start is
+    today's call). The time budget is not cut to the time left until a splice: a solve
+    given up early goes on to the next stages of the pipeline (the coarse direct solve),
+    whose first use in a process costs seconds whatever the budget; a plan that is late
+    is refused after the solve (`in_time`).
 
     Parameters
     ----------
@@ -169,16 +171,11 @@ def plan_arguments(start, options, now_ns):
         Where the plan starts.
     options : SolverOptions
         The node's solver options.
-    now_ns : int
-        The node's clock, ns.
 
     """
     kwargs = dict(options.__dict__)
     if np.any(start.velocity != 0.0):
         kwargs['start_velocity'] = start.velocity
-    if start.splice_ns is not None:
-        left = max((start.splice_ns - now_ns) * 1e-9, 1e-3)
-        kwargs['time_budget'] = min(kwargs.get('time_budget', math.inf), left)
     return kwargs
 
 
