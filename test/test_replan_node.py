@@ -23,6 +23,8 @@ import pytest
 ROBOT = paper_robot()
 START = np.array([0.5, -0.3, 1.1])
 MARGIN = 0.25           # s: replan_margin, generous for a loaded 2-core machine
+# Goals are served one after the other: on a loaded machine they may come faster than the
+# node plans them, and wait (each is planned from the state at its own serve time).
 pytestmark = pytest.mark.skipif('start_velocity' not in inspect.signature(plan).parameters,
                                 reason='plan() has no start_velocity yet')
 
@@ -37,7 +39,8 @@ def angles(X):
 def client():
     check_installed_copy()
     process = NodeProcess('-p', 'record:=false', '-p', 'compare:=false',
-                          '-p', 'start_source:=measured', '-p', f'replan_margin:={MARGIN}')
+                          '-p', 'start_source:=measured', '-p', f'replan_margin:={MARGIN}',
+                          '-p', 'queue_size:=40')
     with rclpy_context() as context:
         c = PlannerClient(context)
         c.drivers = IdealDrivers(c.node, angles(START))
