@@ -18,8 +18,13 @@ at ``--rate`` Hz for ``--duration`` s (a moving target: each within 0.12 m of th
 DDS stays on loopback: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a ROS_DOMAIN_ID of its
 own (``--domain-id``, default 144) are set before rclpy is imported.
 
+Goals that come faster than the node plans them wait in its queue (``--queue-size``,
+default 100): each is planned from the state at the time it is served, so the latency then
+holds the wait.
+
 Usage: ``python benchmarks/bench_replan.py [--rate 10] [--duration 3] [--margin 0.1]
-[--final-time 1.0] [--seed 1] [--domain-id 144] [--executable PATH]``
+[--final-time 1.0] [--seed 1] [--queue-size 100] [--domain-id 144] [--executable PATH]
+[--log]``
 """
 
 import argparse
@@ -53,6 +58,7 @@ def main():
     parser.add_argument('--margin', type=float, default=0.1, help='replan_margin, s')
     parser.add_argument('--final-time', type=float, default=1.0, help='final_time, s')
     parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--queue-size', type=int, default=100, help='queue_size of the node')
     parser.add_argument('--domain-id', type=int, default=144)
     parser.add_argument('--executable', default=None)
     parser.add_argument('--log', action='store_true', help="print the node's log")
@@ -66,7 +72,8 @@ def main():
     process = subprocess.Popen(
         [exe, '--ros-args', '-p', 'record:=false', '-p', 'compare:=false',
          '-p', 'start_source:=measured', '-p', f'replan_margin:={args.margin}',
-         '-p', f'final_time:={args.final_time}'], stdout=log, stderr=subprocess.STDOUT)
+         '-p', f'final_time:={args.final_time}', '-p', f'queue_size:={args.queue_size}'],
+        stdout=log, stderr=subprocess.STDOUT)
     try:
         rows = run(args)
     except BaseException:
