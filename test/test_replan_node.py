@@ -30,7 +30,7 @@ pytestmark = pytest.mark.skipif('start_velocity' not in inspect.signature(plan).
 
 
 def angles(X):
-    """beta = (|P_i| - |X - P_i|) / r, eqs. (2), (5)."""
+    """Return the pulley angles beta = (|P_i| - |X - P_i|) / r, eqs. (2), (5)."""
     L, _ = lengths_jacobian(np.asarray(X, dtype=float), ROBOT.P)
     return (np.linalg.norm(ROBOT.P, axis=1) - L) / ROBOT.pulley_radius
 
