@@ -22,7 +22,7 @@ import pytest
 
 ROBOT = paper_robot()
 START = np.array([0.5, -0.3, 1.1])
-MARGIN = 0.25           # s: replan_margin, generous for a loaded 2-core machine
+MARGIN = 0.4            # s: replan_margin, generous for a loaded, shared 2-core machine
 # Goals are served one after the other: on a loaded machine they may come faster than the
 # node plans them, and wait (each is planned from the state at its own serve time).
 pytestmark = pytest.mark.skipif('start_velocity' not in inspect.signature(plan).parameters,
