@@ -13,10 +13,16 @@ at ``--rate`` Hz for ``--duration`` s (a moving target: each within 0.12 m of th
   (ms), and the node's solve time p50 (ms);
 - how many goals were planned in motion (status key ``start_source`` = ``splice``), how
   many missed their splice time (ERROR ``not published``) or failed otherwise;
-- the largest jump of the commanded pulley angles (rad) and rates (rad/s) at the splices.
+- the largest jump of the commanded pulley angles (rad) and rates (rad/s) at the splices
+  (a goal whose predecessor missed its splice may start from the measured state, off the
+  command by the tracking error: not a splice, not counted).
 
 DDS stays on loopback: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a ROS_DOMAIN_ID of its
 own (``--domain-id``, default 144) are set before rclpy is imported.
+
+With ``--sim`` the robot is the MuJoCo simulator node instead (``cable-balance-sim`` with
+``publish_clock``; the planner with ``use_sim_time``, in mode fixed with the simulator's
+counterweights `SIM_MASSES`), and the jumps are those of the published trajectories.
 
 Goals that come faster than the node plans them wait in its queue (``--queue-size``,
 default 100): each is planned from the state at the time it is served, so the latency then
@@ -24,7 +30,7 @@ holds the wait.
 
 Usage: ``python benchmarks/bench_replan.py [--rate 10] [--duration 3] [--margin 0.1]
 [--final-time 1.0] [--seed 1] [--queue-size 100] [--domain-id 144] [--executable PATH]
-[--log]``
+[--log] [--sim]``
 """
 
 import argparse
@@ -40,6 +46,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 START = (0.5, -0.3, 1.1)
 NODE = '/cable_balance_planner'
 OK = b'\x00'           # DiagnosticStatus.OK, as rclpy gives a level
+# kg: with --sim, the counterweights mounted on the simulated robot and planned with (mode
+# fixed: a plan in motion cannot change them)
+SIM_MASSES = [1.5, 3.0, 2.0]
 
 
 def percentile(values, q):
@@ -62,6 +71,8 @@ def main():
     parser.add_argument('--domain-id', type=int, default=144)
     parser.add_argument('--executable', default=None)
     parser.add_argument('--log', action='store_true', help="print the node's log")
+    parser.add_argument('--sim', action='store_true',
+                        help='the MuJoCo simulator node (cable-balance-sim) as the robot')
     args = parser.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
@@ -69,11 +80,18 @@ def main():
     exe = args.executable or shutil.which('cable-balance-planner') or os.path.join(
         os.path.dirname(sys.executable), 'cable-balance-planner')
     log = tempfile.TemporaryFile(mode='w+')
-    process = subprocess.Popen(
-        [exe, '--ros-args', '-p', 'record:=false', '-p', 'compare:=false',
-         '-p', 'start_source:=measured', '-p', f'replan_margin:={args.margin}',
-         '-p', f'final_time:={args.final_time}', '-p', f'queue_size:={args.queue_size}'],
-        stdout=log, stderr=subprocess.STDOUT)
+    options = ['-p', 'record:=false', '-p', 'compare:=false', '-p', 'start_source:=measured',
+               '-p', f'replan_margin:={args.margin}', '-p', f'final_time:={args.final_time}',
+               '-p', f'queue_size:={args.queue_size}']
+    processes = []
+    if args.sim:
+        masses = f'counterweights:={SIM_MASSES}'
+        options += ['-p', 'use_sim_time:=true', '-p', 'mode:=fixed', '-p', masses]
+        processes.append(subprocess.Popen(
+            [os.path.join(os.path.dirname(exe), 'cable-balance-sim'), '--ros-args',
+             '-p', 'publish_clock:=true', '-p', masses], stdout=log, stderr=subprocess.STDOUT))
+    processes.append(subprocess.Popen([exe, '--ros-args', *options], stdout=log,
+                                      stderr=subprocess.STDOUT))
     try:
         rows = run(args)
     except BaseException:
@@ -81,8 +99,9 @@ def main():
         print(log.read()[-3000:], file=sys.stderr)
         raise
     finally:
-        process.send_signal(2)
-        process.wait(30)
+        for process in reversed(processes):
+            process.send_signal(2)
+            process.wait(30)
     report(args, *rows)
     if args.log:
         log.seek(0)
@@ -91,7 +110,8 @@ def main():
 
 def run(args):
     """Send the goals; return (latencies ms, solve ms, statuses, splice jumps)."""
-    from ideal_drivers import goal_walk, IdealDrivers, splice_jumps
+    from ideal_drivers import Commanded, goal_walk, IdealDrivers, splice_jumps
+    from rclpy.parameter import Parameter
     from numpy_model import lengths_jacobian
     import numpy as np
     from planner_client import goal_pose, LATCHED_SUB_QOS, PlannerClient, rclpy_context
@@ -104,14 +124,22 @@ def run(args):
     beta0 = (robot.L0 - L) / robot.pulley_radius
     with rclpy_context() as context:
         client = PlannerClient(context)
-        drivers = IdealDrivers(client.node, beta0)
+        commanded = []          # the published trajectories, as a driver commands them
+        if args.sim:            # the simulated time: the simulator's /clock
+            client.node.set_parameters([Parameter('use_sim_time', value=True)])
+        else:
+            commanded = IdealDrivers(client.node, beta0).trajectories
         arrivals = {}           # header stamp (ns) of a pulley_trajectory -> receipt (s)
-        client.node.create_subscription(
-            JointTrajectory, f'{NODE}/pulley_trajectory',
-            lambda msg: arrivals.setdefault(_ns(msg.header), time.perf_counter()),
-            LATCHED_SUB_QOS)
+
+        def arrived(msg):
+            arrivals.setdefault(_ns(msg.header), time.perf_counter())
+            if args.sim:
+                commanded.append(Commanded.of(msg, 0))
+
+        client.node.create_subscription(JointTrajectory, f'{NODE}/pulley_trajectory',
+                                        arrived, LATCHED_SUB_QOS)
         assert client.wait_ready(120.0), 'planner not connected'
-        client.spin_for(1.0)                                  # the drivers' state arrives
+        client.spin_for(3.0 if args.sim else 1.0)             # the drivers' state arrives
         goals = goal_walk(robot, START, int(round(args.rate * args.duration)) + 1, args.seed)
         first = client.send('goal_pose', goal_pose(goals[0]))
         assert first.level == 'OK', first.status.message
@@ -144,7 +172,8 @@ def run(args):
             if status.level == OK and stamp in arrivals:
                 latencies.append((arrivals[stamp] - sent[k]) * 1e3)
                 solve.append(float(values['solve_time_ms']))
-        jumps = splice_jumps(drivers.trajectories)
+        jumps = splice_jumps(commanded, {stamp for _, values, stamp in statuses.values()
+                                         if values.get('start_source') == 'splice'})
         client.destroy()
     return latencies, solve, [statuses[first_id + k] for k in range(count)], jumps
 

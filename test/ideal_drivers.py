@@ -117,12 +117,20 @@ class IdealDrivers:
         self.pub.publish(msg)
 
 
-def splice_jumps(trajectories):
+def splice_jumps(trajectories, starts=None):
     """
     Return, for each trajectory after the first, the jump of the commanded state at its start.
 
     The previous trajectory's state at the new one's start time (`Commanded.state`) against
     the new one's first point.
+
+    Parameters
+    ----------
+    trajectories : list of Commanded
+        In the order received.
+    starts : set of int, optional
+        Only the trajectories with these start stamps (ns; the splices: a plan from the
+        measured state starts where the robot is, off the command by the tracking error).
 
     Returns
     -------
@@ -132,6 +140,8 @@ def splice_jumps(trajectories):
     """
     jumps = []
     for old, new in zip(trajectories, trajectories[1:]):
+        if starts is not None and new.start_ns not in starts:
+            continue
         beta, beta_dot = old.state(new.start_ns)
         jumps.append((float(np.max(np.abs(new.positions[0] - beta))),
                       float(np.max(np.abs(new.velocities[0] - beta_dot)))))
