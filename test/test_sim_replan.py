@@ -107,7 +107,7 @@ def pose(sim):
 
 
 def trajectories(client):
-    """The received pulley trajectories as the drivers command them."""
+    """Return the received pulley trajectories as the drivers command them."""
     return [Commanded.of(msg, 0) for msg in client.received['pulley_trajectory']]
 
 
@@ -166,7 +166,6 @@ def test_goals_at_10_hz_for_3_s_are_all_spliced(nodes):
     first = client.send('goal_pose', goal_pose(goals[0]))
     assert first.level == 'OK', first.status.message
     before = len(client.received['plan_status'])
-    first_id = client.sent + 1
     for k, goal in enumerate(goals[1:]):
         client.spin_for(0.1 if k else 0.3)
         client.sent += 1
