@@ -18,8 +18,10 @@ requests are waiting get an ERROR status at once. Every request gets exactly one
 ``~/plan_status``; its ``request_id`` counts the requests the node received (1, 2, ...; both
 topics together).
 
-Per request, the worker: plans it with the current parameters (a goal_pose starts at the end
-of the last published plan, initially ``start_position``); rejects it if it failed or, with
+Per request, the worker: plans it with the current parameters (a goal_pose starts where
+``start_source`` says, `replanning.goal_start`: the end of the last published plan,
+initially ``start_position``, or the measured state of ``joint_states_topic``, or, while a
+trajectory executes, its state at the splice time, stamped so); rejects it if it failed or, with
 ``reject_slack_plans``, if a cable tension falls below ``robot.min_tension``; samples it at
 ``sample_rate``; publishes the six plan outputs with one header; then, with ``compare``,
 plans the same task unbalanced for ``objective_unbalanced``; and submits ``~/plan_status``
