@@ -19,6 +19,7 @@ cable_balance_planner:
       max_tension: .inf       # T_max, N: the cables' rated load
       max_torque: .inf        # tau_max, N m: motor saturation, one value or one per pulley
       min_height: 0.0         # z_min, m: the floor
+      max_speed: .inf         # v_max, m/s of cable: |L_dot_i| <= v_max, one value or one per cable
     solver:
       tol: 1.0e-4             # solve_bvp relative collocation residual
       bc_tol: 1.0e-8          # solve_bvp boundary residual

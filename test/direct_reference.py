@@ -118,8 +118,11 @@ Physical limits
 ---------------
 :func:`solve_direct` takes the limits of issue 8 as inequality constraints, all off by
 default: ``min_tension <= T_i <= max_tension`` with ``T`` from eq. (15) at the forward-dynamics
-acceleration, ``|tau_i| <= max_torque_i`` and ``z >= min_height``.  The torque is piecewise
-linear, so its bounds are variable bounds at the nodes and hold exactly on the whole motion.
+acceleration, ``|tau_i| <= max_torque_i``, ``z >= min_height`` and the motor speed limit
+``|L_dot_i| <= max_speed_i`` with ``L_dot_i = (X - P_i) . X_dot / |X - P_i|`` (issue 20).  The
+torque is piecewise linear, so its bounds are variable bounds at the nodes and hold exactly on
+the whole motion; the cable speeds are constrained like the tensions (at the nodes and the
+interior substep ends, then checked densely and tightened).
 The tensions are constrained at the nodes and, when an interval has ``S > 1`` RK6 substeps
 (``tf / N > 0.025 s``), at its interior substep ends (exact states of the integrator); the
 height at the nodes (variable bounds) and at the interior substep ends.  Between check points
@@ -617,9 +620,10 @@ def _interval_checks(n, fwd, substeps):
     Returns
     -------
     casadi.Function
-        ``(x0, tau0, tau1, mc, P, prm, h) -> (x1, T, z)``: the end state, the tensions
+        ``(x0, tau0, tau1, mc, P, prm, h) -> (x1, T, z, v)``: the end state, the tensions
         (eq. 15) ``n x substeps`` at the interval's start and at its interior substep ends,
-        and the heights ``1 x (substeps - 1)`` at the interior substep ends.
+        the heights ``1 x (substeps - 1)`` and the cable speeds ``n x (substeps - 1)`` at the
+        interior substep ends.
 
     """
     phi = _interval_integrator(n, fwd, substeps, all_states=True)
@@ -638,23 +642,44 @@ def _interval_checks(n, fwd, substeps):
         x = traj[:, j - 1]
         tensions.append(ten(x[:3], x[3:], u0 + frac * (u1 - u0), mc, anchors, prm))
     heights = traj[2, :substeps - 1]
+    rate = _cable_speed_function(n)
+    speeds = ca.horzcat(*[rate(traj[:3, j], traj[3:, j], anchors) for j in range(substeps - 1)])
     return ca.Function('phi_checks', [x0, u0, u1, mc, anchors, prm, h],
-                       [traj[:, substeps - 1], ca.horzcat(*tensions), heights], {'cse': True})
+                       [traj[:, substeps - 1], ca.horzcat(*tensions), heights, speeds],
+                       {'cse': True})
+
+
+def _cable_speed_function(n):
+    """
+    Return ``(q, v, P) -> L_dot``: the rates of the cable lengths ``L_i = |X - P_i|``.
+
+    ``L_dot_i = (X - P_i) . X_dot / L_i`` (``n x 1``), the cable speed that the motor speed
+    limit ``|L_dot_i| <= max_speed_i`` bounds.
+    """
+    q = ca.SX.sym('q', 3)
+    v = ca.SX.sym('v', 3)
+    anchors = ca.SX.sym('P', 3 * n)
+    rates = []
+    for i in range(n):
+        d = q - anchors[3 * i:3 * i + 3]
+        rates.append(ca.dot(d, v) / ca.norm_2(d))
+    return ca.Function('cable_speed', [q, v, anchors], [ca.vertcat(*rates)])
 
 
 def _build_shooting(n, n_int, substeps, tol, max_iter, tension=False, floor=False,
-                    free_tf=False):
+                    free_tf=False, speed=False):
     """
     Build the multiple-shooting NLP (variables: mc, node states, node torques).
 
-    ``tension`` / ``floor`` add the tensions (eq. 15) at the nodes and at the interior substep
-    ends, and the height at the interior substep ends, as constraints (their bounds are set
-    per solve; the heights at the nodes are variable bounds).  ``free_tf`` appends ``tf`` to
+    ``tension`` / ``floor`` / ``speed`` add the tensions (eq. 15) at the nodes and at the
+    interior substep ends, the height at the interior substep ends and the cable speeds at the
+    nodes and the interior substep ends, as constraints (their bounds are set per solve; the
+    heights at the nodes are variable bounds).  ``free_tf`` appends ``tf`` to
     the variables and minimises ``tf + _MIN_TIME_WEIGHT * effort`` (the minimum-time problem
     of :func:`direct_fastest_time`).
     """
     fwd, inv = _model_functions(n)
-    checks = (tension or floor) and substeps > 1
+    checks = (tension or floor or speed) and substeps > 1
     mc = ca.MX.sym('mc', n)
     xs = ca.MX.sym('X', 6, n_int + 1)
     us = ca.MX.sym('U', n, n_int + 1)
@@ -667,8 +692,8 @@ def _build_shooting(n, n_int, substeps, tol, max_iter, tension=False, floor=Fals
     ten = _tension_of_state(n, fwd)
     if checks:
         phi = _interval_checks(n, fwd, substeps)
-        x_end, t_in, z_in = phi.map(n_int)(xs[:, :-1], us[:, :-1], us[:, 1:], mc, anchors,
-                                           prm, h)
+        x_end, t_in, z_in, v_in = phi.map(n_int)(xs[:, :-1], us[:, :-1], us[:, 1:], mc,
+                                                 anchors, prm, h)
     else:
         phi = _interval_integrator(n, fwd, substeps)
         x_end = phi.map(n_int)(xs[:, :-1], us[:, :-1], us[:, 1:], mc, anchors, prm, h)
@@ -689,14 +714,22 @@ def _build_shooting(n, n_int, substeps, tol, max_iter, tension=False, floor=Fals
     if floor and checks:
         cons.append(ca.vec(z_in))
         n_floor = (substeps - 1) * n_int
+    n_speed = 0
+    if speed:
+        cons.append(ca.vec(_cable_speed_function(n).map(n_int + 1)(xs[:3, :], xs[3:, :],
+                                                                   anchors)))
+        n_speed = n_int + 1
+        if checks:
+            cons.append(ca.vec(v_in))
+            n_speed += (substeps - 1) * n_int
     nlp = {'x': ca.vertcat(*variables), 'p': p,
            'f': tf + _MIN_TIME_WEIGHT * effort if free_tf else effort,
            'g': ca.vertcat(*cons)}
     solver = ca.nlpsol('direct_shooting', 'ipopt', nlp, _ipopt_options(tol, max_iter))
     check = _interval_integrator(n, fwd, _FINE * substeps, all_states=True)
     return {'solver': solver, 'inv': inv, 'check': check, 'fwd': fwd, 'tension': ten,
-            'n_tension': n_tension, 'n_floor': n_floor, 'free_tf': free_tf,
-            'substeps': substeps}
+            'n_tension': n_tension, 'n_floor': n_floor, 'n_speed': n_speed,
+            'free_tf': free_tf, 'substeps': substeps, 'speed': _cable_speed_function(n)}
 
 
 def _build_collocation(n, n_int, tol, max_iter):
@@ -908,6 +941,10 @@ def _shooting_bounds(prob, case, w0, delta):
     if prob['n_floor']:
         lbg.append(np.full(prob['n_floor'], z_floor))
         ubg.append(np.full(prob['n_floor'], np.inf))
+    if prob['n_speed']:
+        v_max = lim['max_speed'] - delta['max_speed']
+        lbg.append(np.tile(-v_max, prob['n_speed']))
+        ubg.append(np.tile(v_max, prob['n_speed']))
     return lbx, ubx, np.concatenate(lbg), np.concatenate(ubg)
 
 
@@ -939,14 +976,16 @@ def _dense_shooting(prob, case, mc, x_start, us, h):
     t = np.concatenate([[0.0], (np.arange(n_int)[:, None] + frac[None, :]).ravel() * h])
     acc = np.array(prob['fwd'].map(m)(xs[:3], xs[3:], tau, mc, anchors, prm))
     ten = np.array(prob['tension'].map(m)(xs[:3], xs[3:], tau, mc, anchors, prm))
+    l_dot = np.array(prob['speed'].map(m)(xs[:3], xs[3:], anchors))
     lim = case['limits']
     viol = {'min_tension': np.max(lim['min_tension'][:, None] - ten, axis=1),
             'max_tension': np.max(ten - lim['max_tension'][:, None], axis=1),
             'max_torque': np.max(np.abs(tau) - lim['max_torque'][:, None], axis=1),
-            'min_height': np.array([np.max(lim['min_height'] - xs[2])])}
+            'min_height': np.array([np.max(lim['min_height'] - xs[2])]),
+            'max_speed': np.max(np.abs(l_dot) - lim['max_speed'][:, None], axis=1)}
     viol = {key: np.maximum(val, 0.0) for key, val in viol.items()}
     return {'t': t, 'X': xs[:3], 'X_dot': xs[3:], 'X_ddot': acc, 'tau': tau, 'T': ten,
-            'violation': viol}
+            'L_dot': l_dot, 'violation': viol}
 
 
 def _run_shooting(prob, case):
@@ -960,7 +999,8 @@ def _run_shooting(prob, case):
     n, n_int = case['n'], case['n_int']
     t = np.linspace(0.0, case['tf'], n_int + 1)
     w0 = _shooting_guess(prob, case, t)
-    delta = {'min_tension': np.zeros(n), 'max_tension': np.zeros(n), 'min_height': 0.0}
+    delta = {'min_tension': np.zeros(n), 'max_tension': np.zeros(n), 'min_height': 0.0,
+             'max_speed': np.zeros(n)}
     solver = prob['solver']
     iterations, passes = 0, 0
     while True:
@@ -979,7 +1019,7 @@ def _run_shooting(prob, case):
         dense = _dense_shooting(prob, case, mc, xs[:, 0], us, h)
         viol = dense['violation']
         worst = max(viol['min_tension'].max(), viol['max_tension'].max(),
-                    viol['min_height'].max())
+                    viol['min_height'].max(), viol['max_speed'].max())
         if not stats['success'] or worst <= _VIOLATION_TARGET or passes > _MAX_TIGHTEN:
             break
         for key in delta:
@@ -1045,17 +1085,20 @@ def _as_vector(value, n, name):
     return np.broadcast_to(arr.reshape(-1), (n,)).copy()
 
 
-def _limit_vectors(n, min_tension, max_tension, max_torque, min_height):
+def _limit_vectors(n, min_tension, max_tension, max_torque, min_height, max_speed=np.inf):
     """Validate the limits and return them as a dict of ``(n,)`` arrays and a float."""
     lim = {'min_tension': _as_vector(min_tension, n, 'min_tension'),
            'max_tension': _as_vector(max_tension, n, 'max_tension'),
            'max_torque': _as_vector(max_torque, n, 'max_torque'),
-           'min_height': float(min_height)}
+           'min_height': float(min_height),
+           'max_speed': _as_vector(max_speed, n, 'max_speed')}
     if np.any(np.isnan(np.concatenate([lim['min_tension'], lim['max_tension'],
-                                       lim['max_torque']]))) or np.isnan(lim['min_height']):
+                                       lim['max_torque'], lim['max_speed']]))) or np.isnan(
+                                           lim['min_height']):
         raise ValueError('limits must not be NaN')
-    if np.any(lim['min_tension'] >= lim['max_tension']) or np.any(lim['max_torque'] <= 0.0):
-        raise ValueError('need min_tension < max_tension and max_torque > 0')
+    if (np.any(lim['min_tension'] >= lim['max_tension']) or np.any(lim['max_torque'] <= 0.0)
+            or np.any(lim['max_speed'] <= 0.0)):
+        raise ValueError('need min_tension < max_tension, max_torque > 0 and max_speed > 0')
     return lim
 
 
@@ -1086,7 +1129,9 @@ def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, m
     tension_on = bool(np.any(np.isfinite(limits['min_tension']))
                       or np.any(np.isfinite(limits['max_tension'])))
     floor_on = bool(np.isfinite(limits['min_height']))
-    any_limit = tension_on or floor_on or bool(np.any(np.isfinite(limits['max_torque'])))
+    speed_on = bool(np.any(np.isfinite(limits['max_speed'])))
+    any_limit = (tension_on or floor_on or speed_on
+                 or bool(np.any(np.isfinite(limits['max_torque']))))
     if method != 'multiple_shooting' and (any_limit or tf_range is not None):
         raise ValueError('limits and the minimum-time problem need multiple_shooting')
     case = {'n': n, 'n_int': n_int, 'tf': tf, 'anchors': anchors.ravel(),
@@ -1111,10 +1156,11 @@ def _solve(anchors, params, start, goal, final_time, counterweights, mc_lower, m
             substeps = max(1, int(np.ceil(tf_max / n_int / _H_MAX - 1e-9)))
         case['substeps'] = int(substeps)
         key = (method, n, n_int, case['substeps'], float(tol), int(max_iter), tension_on,
-               floor_on, tf_range is not None)
+               floor_on, tf_range is not None, speed_on)
         if key not in _CACHE:
             _CACHE[key] = _build_shooting(n, n_int, case['substeps'], tol, max_iter,
-                                          tension_on, floor_on, tf_range is not None)
+                                          tension_on, floor_on, tf_range is not None,
+                                          speed_on)
         run = _run_shooting
     else:
         key = (method, n, n_int, float(tol), int(max_iter))
@@ -1146,13 +1192,15 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
                  counterweights=None, mc_lower=0.0, mc_upper=np.inf, n_intervals=60,
                  tol=1e-10, method='multiple_shooting', initial_counterweights=None,
                  max_iter=3000, min_tension=-np.inf, max_tension=np.inf, max_torque=np.inf,
-                 min_height=-np.inf, initial_guess=None, start_velocity=None):
+                 min_height=-np.inf, initial_guess=None, start_velocity=None,
+                 max_speed=np.inf):
     """
     Solve the minimum-effort point-to-point problem by a direct method.
 
     With physical limits (all off by default) the problem is the constrained one:
-    ``min_tension <= T_i(t) <= max_tension`` (eq. 15), ``|tau_i(t)| <= max_torque`` and
-    ``z(t) >= min_height`` on the whole of ``[0, tf]``, see the module docstring.
+    ``min_tension <= T_i(t) <= max_tension`` (eq. 15), ``|tau_i(t)| <= max_torque``,
+    ``z(t) >= min_height`` and ``|L_dot_i(t)| <= max_speed_i`` on the whole of ``[0, tf]``, see
+    the module docstring.
 
     Parameters
     ----------
@@ -1193,6 +1241,8 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
         counterweights are the initial guess (skips the multi-start).
     start_velocity : array_like or None, optional
         ``(3,)`` end-effector velocity at ``t = 0`` [m/s] (None: rest).
+    max_speed : float or array_like, optional
+        Motor speed limit [m/s of cable], ``|L_dot_i| <= max_speed_i`` (``inf``: off).
 
     Returns
     -------
@@ -1204,7 +1254,7 @@ def solve_direct(anchors, mass, radius, inertia, damping, gravity, start, goal, 
     """
     params = (mass, radius, inertia, damping, gravity)
     n = np.asarray(anchors).shape[0]
-    limits = _limit_vectors(n, min_tension, max_tension, max_torque, min_height)
+    limits = _limit_vectors(n, min_tension, max_tension, max_torque, min_height, max_speed)
     args = (anchors, params, start, goal, final_time, counterweights, mc_lower, mc_upper,
             n_intervals, tol, method, initial_counterweights, max_iter)
     # with REMEMBER (the test session), the same problem asked again (another test module,
@@ -1282,7 +1332,7 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
                         counterweights=None, mc_lower=0.0, mc_upper=np.inf,
                         min_tension=-np.inf, max_tension=np.inf, max_torque=np.inf,
                         min_height=-np.inf, tol=1e-3, n_intervals=60, tf_guess=1.0,
-                        tf_max=30.0, max_iter=200, ipopt_tol=1e-8):
+                        tf_max=30.0, max_iter=200, ipopt_tol=1e-8, max_speed=np.inf):
     """
     Return the smallest motion time for which the direct problem with the limits is feasible.
 
@@ -1304,7 +1354,7 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
         As for :func:`solve_direct`.
     counterweights, mc_lower, mc_upper
         As for :func:`solve_direct` (None: balanced mode, the masses are free).
-    min_tension, max_tension, max_torque, min_height
+    min_tension, max_tension, max_torque, min_height, max_speed
         The limits, as for :func:`solve_direct`.
     tol : float, optional
         Width of the final bracket [s].
@@ -1323,7 +1373,7 @@ def direct_fastest_time(anchors, mass, radius, inertia, damping, gravity, start,
     """
     params = (mass, radius, inertia, damping, gravity)
     n = np.asarray(anchors).shape[0]
-    limits = _limit_vectors(n, min_tension, max_tension, max_torque, min_height)
+    limits = _limit_vectors(n, min_tension, max_tension, max_torque, min_height, max_speed)
     trials = []
 
     def attempt(tf, previous):

@@ -1,6 +1,7 @@
 """BatchedFunction: the same numbers as CasADi's own mapped call, node first, dense."""
 
-from cable_balance_planner.core.indirect.limits import _limit_functions
+from cable_balance_planner.core.indirect.limit_library import limit_functions
+from cable_balance_planner.core.indirect.margins import N_LIM, n_margins
 from cable_balance_planner.core.indirect.pmp import _canonical_functions
 from cable_balance_planner.core.model.batch import BatchedFunction
 import casadi as ca
@@ -42,10 +43,11 @@ def test_the_compiled_jacobians_agree_with_the_dm_call(library):
                 rng.uniform(1.0, 2.0, size=(14, 1))]
         shared = (False, True, True)
     else:
-        f = _limit_functions(n)['f_jac']
+        f = limit_functions(n)['f_jac']
         args = [rng.normal(size=(12 + n, m)), rng.normal(size=(n, m)),
-                rng.uniform(size=(4 * n + 2, m)), rng.uniform(size=(n, 1)),
-                rng.uniform(1.0, 2.0, size=(14, 1)), rng.uniform(1.0, 2.0, size=(12 + n, 1))]
+                rng.uniform(size=(n_margins(n), m)), rng.uniform(size=(n, 1)),
+                rng.uniform(1.0, 2.0, size=(14, 1)),
+                rng.uniform(1.0, 2.0, size=(N_LIM + 2 * n, 1))]
         shared = (False, False, False, True, True, True)
     for got, want in zip(BatchedFunction(f, shared)(*args), reference(f, args, m)):
         np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)

@@ -15,6 +15,7 @@ import time
 from cable_balance_planner import plan, RobotParameters
 from cable_balance_planner.core.indirect.bvp import SolverOptions
 from cable_balance_planner.core.indirect.exact import solve_exact
+from cable_balance_planner.core.indirect.barrier import relaxed_log
 from cable_balance_planner.core.indirect.limits import ConstrainedSystem
 from cable_balance_planner.core.model import codegen
 from cable_balance_planner.core.model.ends import Ends
@@ -124,8 +125,7 @@ def test_control_law_minimises_the_augmented_hamiltonian(path1_min_tension_5):
 
     def H(x, k):
         g = A[k] @ x + b[k]
-        from cable_balance_planner.core.indirect.limits import _relaxed_log
-        return x @ x + q[k] @ x + _relaxed_log(g, system._delta)[0] @ system._w
+        return x @ x + q[k] @ x + relaxed_log(g, system._delta)[0] @ system._w
 
     for k in range(y.shape[1]):
         best = minimize(H, -0.5 * q[k], args=(k,), method='BFGS', options={'gtol': 1e-12})

@@ -14,9 +14,9 @@ import numpy as np
 # Samples per mesh interval of the dense check (the ends of every interval included).
 DENSE_POINTS = 16
 # A limit is reported active where its margin is below this fraction of its scale (the
-# weight m g for tensions, the limit for torques, 1 m for the floor).
+# weight m g for tensions, the limit for torques and speeds, 1 m for the floor).
 ACTIVE_FRACTION = 1e-4
-# Largest violation accepted in a successful plan: N, N m, m.
+# Largest violation accepted in a successful plan: N, N m, m, m/s.
 VIOLATION_TOL = 1e-6
 
 
@@ -35,6 +35,8 @@ class LimitCheck:
     active_limits : list of dict
         {limit, cable, t_start, t_end}: intervals where a limit is active (or violated).
     max_abs_torque, min_tension_per_cable, max_tension_per_cable : ndarray, shape (n,)
+    max_abs_cable_speed : ndarray, shape (n,)
+        Largest |L_dot_i| of the motion, m/s.
     min_height : float
         Lowest z of the motion, m.
 
@@ -46,6 +48,7 @@ class LimitCheck:
     max_abs_torque: np.ndarray = None
     min_tension_per_cable: np.ndarray = None
     max_tension_per_cable: np.ndarray = None
+    max_abs_cable_speed: np.ndarray = None
     min_height: float = float('nan')
 
 
@@ -56,7 +59,7 @@ def dense_times(mesh, points=DENSE_POINTS):
     return np.append((mesh[:-1, None] + h[:, None] * s).ravel(), mesh[-1])
 
 
-def limit_margins(robot, X, tau, T):
+def limit_margins(robot, X, tau, T, L_dot):
     """
     Margins of every finite limit at samples, in physical units (>= 0 where it holds).
 
@@ -70,6 +73,8 @@ def limit_margins(robot, X, tau, T):
         Torques, N m.
     T : ndarray, shape (n, m)
         Tensions, N.
+    L_dot : ndarray, shape (n, m)
+        Cable speeds, m/s.
 
     Returns
     -------
@@ -88,6 +93,11 @@ def limit_margins(robot, X, tau, T):
         out.append(('max_torque', robot.max_torque, margin, True))
     if np.isfinite(robot.min_height):
         out.append(('min_height', robot.min_height, X[2:3] - robot.min_height, False))
+    v_max = robot.v_max[:, None]
+    if np.any(np.isfinite(v_max)):
+        with np.errstate(invalid='ignore'):
+            margin = np.where(np.isfinite(v_max), v_max - np.abs(L_dot), np.inf)
+        out.append(('max_speed', robot.max_speed, margin, True))
     return out
 
 
@@ -96,6 +106,8 @@ def _scale(robot, name, cable):
         return robot.mass * robot.gravity
     if name == 'max_torque':
         return robot.tau_max[cable]
+    if name == 'max_speed':
+        return robot.v_max[cable]
     return 1.0
 
 
@@ -117,7 +129,7 @@ def check_limits(robot, trajectory, ceiling=False):
     robot : RobotParameters
         Its limits.
     trajectory : Trajectory
-        Dense samples (see `dense_times`) with ``t``, ``X``, ``tau``, ``T``.
+        Dense samples (see `dense_times`) with ``t``, ``X``, ``tau``, ``T``, ``L_dot``.
     ceiling : bool
         Also count a motion that rises above the workspace (`_above_the_workspace`).
 
@@ -127,8 +139,9 @@ def check_limits(robot, trajectory, ceiling=False):
 
     """
     t, X, tau, T = trajectory.t, trajectory.X, trajectory.tau, trajectory.T
+    L_dot = trajectory.L_dot
     worst, active = None, []
-    for name, bound, margin, per_cable in limit_margins(robot, X, tau, T):
+    for name, bound, margin, per_cable in limit_margins(robot, X, tau, T, L_dot):
         for row in range(margin.shape[0]):
             cable = row if per_cable else None
             values = margin[row]
@@ -142,8 +155,8 @@ def check_limits(robot, trajectory, ceiling=False):
             if values[k] < -VIOLATION_TOL and (worst is None or
                                                values[k] / scale < worst['relative']):
                 value = {'min_tension': T, 'max_tension': T, 'max_torque': tau,
-                         'min_height': X[2:3]}[name][row, k]
-                limit = bound[row] if name == 'max_torque' else bound
+                         'min_height': X[2:3], 'max_speed': L_dot}[name][row, k]
+                limit = bound[row] if name in ('max_torque', 'max_speed') else bound
                 worst = {'limit': name, 'cable': None if cable is None else cable + 1,
                          't': float(t[k]), 'value': float(value), 'bound': float(limit),
                          'relative': values[k] / scale}
@@ -153,6 +166,7 @@ def check_limits(robot, trajectory, ceiling=False):
                       max_abs_torque=np.max(np.abs(tau), axis=1),
                       min_tension_per_cable=np.min(T, axis=1),
                       max_tension_per_cable=np.max(T, axis=1),
+                      max_abs_cable_speed=np.max(np.abs(L_dot), axis=1),
                       min_height=float(np.min(X[2])))
 
 
@@ -194,5 +208,8 @@ def violation_message(worst):
     if w['limit'] == 'max_height':
         return (f"the end effector would rise to z = {w['value']:.4g} m at t = {w['t']:.3f} s, "
                 f"above the workspace (z <= {w['bound']:g} m, below the anchors)")
+    if w['limit'] == 'max_speed':
+        return (f"cable {w['cable']} would need a speed of {abs(w['value']):.4g} m/s at "
+                f"t = {w['t']:.3f} s with max_speed = {w['bound']:g} m/s")
     return (f"the end effector would reach z = {w['value']:.4g} m at t = {w['t']:.3f} s "
             f"with min_height = {w['bound']:g} m")

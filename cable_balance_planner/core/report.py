@@ -48,6 +48,7 @@ def summary(result):
         'min_tension_time': result.min_tension_time,
         'max_tension_per_cable': result.max_tension,
         'max_abs_torque': result.max_abs_torque,
+        'max_abs_cable_speed': result.max_abs_cable_speed,
         'tension_feasible': result.tension_feasible,
         'limits_feasible': result.limits_feasible,
         'limits': limits_of(result.robot),
@@ -70,7 +71,8 @@ def summary(result):
 def limits_of(robot):
     """Return the robot's limits, JSON-ready (None for a limit that is off)."""
     return _clean({'min_tension': robot.min_tension, 'max_tension': robot.max_tension,
-                   'max_torque': list(robot.max_torque), 'min_height': robot.min_height})
+                   'max_torque': list(robot.max_torque), 'min_height': robot.min_height,
+                   'max_speed': list(robot.max_speed)})
 
 
 def to_json_dict(result, samples=101):
@@ -114,6 +116,7 @@ def format_table(result):
         '  max |torque|                ' + '  '.join(
             f'tau{i + 1} = {fixed(v, ".3f")}' for i, v in enumerate(result.max_abs_torque))
         + ' N m',
+        *_speed_line(result.max_abs_cable_speed),
         f'  limits                      {"kept" if result.limits_feasible else "VIOLATED"}'
         f' ({_limits_text(result.robot)})',
         '  active limits               ' + (', '.join(
@@ -127,11 +130,22 @@ def format_table(result):
     return '\n'.join(lines)
 
 
+def _speed_line(speeds):
+    """Return the table's line of the largest cable speeds (none if unknown)."""
+    if speeds is None:
+        return []
+    return ['  max |cable speed|           ' + '  '.join(
+        f'v{i + 1} = {v:.3f}' for i, v in enumerate(speeds)) + ' m/s']
+
+
 def _limits_text(robot):
     tau = sorted(set(robot.max_torque))
     parts = [f'T in [{robot.min_tension:g}, {robot.max_tension:g}] N',
              f"|tau| <= {', '.join(f'{v:g}' for v in tau)} N m",
              f'z >= {robot.min_height:g} m']
+    speed = sorted(set(robot.max_speed))
+    if any(math.isfinite(v) for v in speed):
+        parts.append(f"|L_dot| <= {', '.join(f'{v:g}' for v in speed)} m/s")
     return '; '.join(parts)
 
 

@@ -140,11 +140,14 @@ class PlanResult:
     tension_feasible : bool
         Every tension >= robot.min_tension over the whole motion.
     limits_feasible : bool
-        Every limit of the robot (tensions, torques, floor) holds on a dense sampling.
+        Every limit of the robot (tensions, torques, floor, speeds) holds on a dense
+        sampling.
     active_limits : list of dict
         {limit, cable, t_start, t_end}: where a limit is active.
     max_abs_torque, max_tension : ndarray, shape (n,)
         Largest |tau_i| (N m) and largest tension (N) of each cable.
+    max_abs_cable_speed : ndarray, shape (n,) or None
+        Largest |L_dot_i| of each cable, m/s (property: from ``limit_check``).
     constrained : bool
         True when the limits entered the control law (some limit was active).
     fastest_feasible_time : float or None
@@ -216,6 +219,12 @@ class PlanResult:
     def has_plan(self):
         """Return whether the result carries a verified plan ('success' or 'approximate')."""
         return self.sol is not None and (self.success or self.status == 'approximate')
+
+    @property
+    def max_abs_cable_speed(self):
+        """Largest |L_dot_i| of each cable on the dense check, m/s, shape (n,); or None."""
+        check = self.limit_check
+        return None if check is None else check.max_abs_cable_speed
 
     def state(self, t):
         """Continuous solution y(t) = [X, X_dot, psi_1, psi_2, mu], shape (12 + n, m)."""

@@ -292,6 +292,8 @@ def result_values(result):
                       max_tension_per_cable=result.max_tension,
                       limits_feasible=result.limits_feasible,
                       active_limits=active_limits_json(result.active_limits))
+    if result.max_abs_cable_speed is not None:
+        values.update(max_abs_cable_speed=result.max_abs_cable_speed)
     values.update(constrained=result.constrained)
     if result.fastest_feasible_time is not None:
         values.update(fastest_feasible_time=result.fastest_feasible_time)

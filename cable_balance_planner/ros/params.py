@@ -15,8 +15,8 @@ The parameters file reads as the offline planner reads it (`check_command_line`,
 the node's ``main`` before ``rclpy.init``): an unknown name is an error (rclpy alone would
 ignore it), an integer is accepted for a float (rclpy alone refuses ``mass: 3``), and a
 missing or malformed file is one line and exit code 2 (rclpy alone raises an RCLError).
-``robot.max_torque`` is dynamically typed: one double or a double array of n values (an
-integer or an integer array too); `config_from_params` checks it.
+``robot.max_torque`` and ``robot.max_speed`` are dynamically typed: one double or a double
+array of n values (an integer or an integer array too); `config_from_params` checks them.
 """
 
 import array
@@ -57,7 +57,7 @@ READ_ONLY = ('record', 'record_dir', 'joint_states_topic')
 # Largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits (Fast DDS port mapping).
 MAX_DOMAIN_ID = 232
 # One double or an array of doubles (one per cable): checked by config_from_params.
-DYNAMIC = ('robot.max_torque',)
+DYNAMIC = ('robot.max_torque', 'robot.max_speed')
 CONSTRAINTS = {
     'mode': 'one of: ' + ', '.join(MODES),
     'stamp_policy': 'one of: ' + ', '.join(STAMP_POLICIES),

@@ -23,8 +23,8 @@ scale, the co-state at the interval's midpoint, with no extra algebra and no osc
 its O(h^2) error in J (0.2-0.7 % with 30 intervals on the paper's paths, a few per cent
 on slow balanced moves whose J is small; it falls 4x per doubling of `intervals`) is what
 a guess needs, and the indirect solver makes the result exact. The limits hold at the
-nodes: T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i and
-z >= min_height. The motion always stays below the lowest anchor (by the workspace
+nodes: T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i,
+z >= min_height and |L_dot_i| <= v_max_i (L_dot = J X_dot, eq. 3). The motion always stays below the lowest anchor (by the workspace
 margin): the model holds below the pulleys only, while the paper's equations would let a
 cheaper motion pass above them.
 
@@ -37,7 +37,7 @@ means 'infeasible', and its worst point is reported; no violation means its poin
 feasible point from which the original NLP converges.
 
 Each NLP is built once per (number of cables, intervals, free or fixed time, tension rows
-or not, elastic or not) and cached; everything task-specific (start, goal, tf, the robot's
+or not, elastic or not, speed rows or not) and cached; everything task-specific (start, goal, tf, the robot's
 parameters theta, the limit values, the fixed masses) enters as NLP parameters or bounds,
 so that a solve costs only IPOPT's iterations.
 """
@@ -77,7 +77,7 @@ MINIMUM_TIME_PROBE_ITERATIONS = 120
 # IPOPT return statuses that mean "no feasible point was found".
 _INFEASIBLE = ('Infeasible_Problem_Detected',)
 _LIMIT_UNITS = {'min_tension': 'N', 'max_tension': 'N', 'max_torque': 'N m',
-                'min_height': 'm'}
+                'min_height': 'm', 'max_speed': 'm/s'}
 
 
 @dataclass
@@ -88,14 +88,14 @@ class Violation:
     Attributes
     ----------
     limit : str
-        'min_tension', 'max_tension', 'max_torque' or 'min_height'.
+        'min_tension', 'max_tension', 'max_torque', 'min_height' or 'max_speed'.
     cable : int or None
         0-based cable index (None for the floor).
     time : float
         Time of the violation, s.
     value : float
-        What the motion would need there: the tension (N), the torque (N m) or the height z
-        (m).
+        What the motion would need there: the tension (N), the torque (N m), the height z
+        (m) or the cable speed L_dot (m/s).
     bound : float
         The limit it breaks, in the same unit.
 
@@ -113,6 +113,9 @@ class Violation:
         if self.limit == 'min_height':
             return (f'the motion would need to go down to z = {self.value:.3g} m at '
                     f't = {self.time:.3g} s with min_height = {self.bound:g} m')
+        if self.limit == 'max_speed':
+            return (f'cable {self.cable + 1} would need a speed of {abs(self.value):.3g} m/s '
+                    f'at t = {self.time:.3g} s with max_speed = {self.bound:g} m/s')
         name = {'min_tension': 'T_min', 'max_tension': 'T_max',
                 'max_torque': 'tau_max'}[self.limit]
         value = abs(self.value) if self.limit == 'max_torque' else self.value
@@ -232,21 +235,24 @@ class FastestTime:
 class _Layout:
     """Index bookkeeping of the decision vector and the constraint rows of one NLP."""
 
-    def __init__(self, n, intervals, free_time, tension_rows, elastic):
+    def __init__(self, n, intervals, free_time, tension_rows, elastic, speed_rows=False):
         self.n, self.N, self.m = n, intervals, intervals + 1
         self.free_time, self.tension_rows, self.elastic = free_time, tension_rows, elastic
+        self.speed_rows = speed_rows
         self.per_node = 9 + n                      # X, W = tf X_dot, B = tf^2 X_ddot, tau
         self.n_traj = self.m * self.per_node
         self.i_mc = self.n_traj
         self.i_tf = self.i_mc + n                  # the time scale, only if free_time
         self.i_slack = self.i_tf + (1 if free_time else 0)
         # slacks of the elastic variant, one per limit for the whole motion: tension lo,
-        # tension hi, torque, floor (in units of m g, m g, r m g and m)
-        self.n_slack = 4 if elastic else 0
+        # tension hi, torque, floor, speed (in units of m g, m g, r m g, m and m/s)
+        self.n_slack = (5 if speed_rows else 4) if elastic else 0
         self.n_x = self.i_slack + self.n_slack
         self.i_motion = 6 * intervals              # first row of the equation of motion
         self.i_limits = self.i_motion + 3 * self.m
-        self.per_node_limits = 4 * n + 1 if elastic else (n if tension_rows else 0)
+        speed = 2 * n if elastic else n
+        self.per_node_limits = ((4 * n + 1 if elastic else (n if tension_rows else 0))
+                                + (speed if speed_rows else 0))
         self.n_g = self.i_limits + self.m * self.per_node_limits
 
     def node(self, k):
@@ -271,7 +277,7 @@ def trapezoid_weights(m):
 
 
 @lru_cache(maxsize=None)
-def _problem(n, intervals, free_time, tension_rows, elastic):
+def _problem(n, intervals, free_time, tension_rows, elastic, speed_rows=False):
     """
     Return the symbolic NLP of one structure: (layout, nlp dict, dg/dmc function).
 
@@ -281,11 +287,12 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
     equation of motion at every node (3), then per node the tension rows (n) if
     `tension_rows`, or, in the elastic variant, tension lo, tension hi, torque lo, torque
     hi (n each) and the floor (1), relaxed by one slack per limit (the torque rows share
-    theirs) for the whole motion. The objective is J / J_scale with
+    theirs) for the whole motion; then, with `speed_rows`, the cable speeds L_dot = J X_dot
+    (n, m/s; elastic: speed lo and hi, n each, sharing a fifth slack). The objective is J / J_scale with
     J_scale = tf (r m g)^2 (plus the penalty of the slacks, or tf / tf_ref for the
     minimum time).
     """
-    lay = _Layout(n, intervals, free_time, tension_rows, elastic)
+    lay = _Layout(n, intervals, free_time, tension_rows, elastic, speed_rows)
     robot, theta = symbolic_robot(n)
     Xs, Vs, As = ca.SX.sym('X', 3), ca.SX.sym('V', 3), ca.SX.sym('A', 3)
     taus, mcs = ca.SX.sym('tau', n), ca.SX.sym('mc', n)
@@ -314,10 +321,13 @@ def _problem(n, intervals, free_time, tension_rows, elastic):
         cost += w[k] * ca.sumsqr(tau_n)
         if elastic:
             T = f_tension(X, V, A, tau, mc, theta) / force_s
-            s = x[lay.i_slack:lay.i_slack + 4]
+            s = x[lay.i_slack:lay.i_slack + lay.n_slack]
             limits += [T + s[0], T - s[1], tau_n + s[2], tau_n - s[2], X[2] + s[3]]
         elif tension_rows:
             limits.append(f_tension(X, V, A, tau, mc, theta) / force_s)
+        if speed_rows:
+            L_dot = cable_jacobian(X, robot) @ V
+            limits += [L_dot + s[4], L_dot - s[4]] if elastic else [L_dot]
         if k < intervals:
             nX, nW, nB, _ = lay.node(k + 1)
             defects += [x[nX] - X - h / 2.0 * (W + x[nW]), x[nW] - W - h / 2.0 * (B + x[nB])]
@@ -411,20 +421,20 @@ def _build_solver(key, tol, warm):
 
 
 def prepare(n_cables, intervals=30, *, least_violation=True, minimum_time=False,
-            tension_rows=True, tol=1e-6):
+            tension_rows=True, tol=1e-6, speed_rows=False):
     """
     Build the NLPs of `n_cables` cables ahead of the first solve (about 0.5-2 s each).
 
     `solve_coarse` builds them on first use; a node may call this at start-up instead.
     Which NLP a robot needs: `tension_rows` when min_tension or max_tension is finite (the
     default robot), `least_violation` when any limit is, `minimum_time` for
-    `fastest_coarse_time`.
+    `fastest_coarse_time`, `speed_rows` when max_speed is finite.
     """
-    keys = [(n_cables, intervals, False, tension_rows, False)]
+    keys = [(n_cables, intervals, False, tension_rows, False, speed_rows)]
     if least_violation:
-        keys.append((n_cables, intervals, False, False, True))
+        keys.append((n_cables, intervals, False, False, True, speed_rows))
     if minimum_time:
-        keys.append((n_cables, intervals, True, tension_rows, False))
+        keys.append((n_cables, intervals, True, tension_rows, False, speed_rows))
     for key in keys:
         _solver(key, float(tol))
         if not (key[2] or key[4]):
@@ -463,12 +473,15 @@ class _Task:
         if limits:
             self.t_min, self.t_max = robot.min_tension, robot.max_tension
             self.tau_max, self.z_min = robot.tau_max, robot.min_height
+            self.v_max = robot.v_max
         else:
             self.t_min, self.t_max = -math.inf, math.inf
             self.tau_max, self.z_min = np.full(self.n, math.inf), -math.inf
+            self.v_max = np.full(self.n, math.inf)
         self.tension_rows = bool(math.isfinite(self.t_min) or math.isfinite(self.t_max))
+        self.speed_rows = bool(np.any(np.isfinite(self.v_max)))
         self.has_limits = bool(self.tension_rows or np.any(np.isfinite(self.tau_max))
-                               or math.isfinite(self.z_min))
+                               or math.isfinite(self.z_min) or self.speed_rows)
 
     @property
     def balanced(self):
@@ -480,7 +493,8 @@ class _Task:
         return np.zeros(self.n), np.full(self.n, self.robot.counterweight_max)
 
     def key(self, free_time=False, elastic=False):
-        return (self.n, self.intervals, free_time, self.tension_rows and not elastic, elastic)
+        return (self.n, self.intervals, free_time, self.tension_rows and not elastic, elastic,
+                self.speed_rows)
 
     def bounds(self, lay, relaxed=False, tf=None):
         """
@@ -513,16 +527,28 @@ class _Task:
         lbx[lay.i_slack:] = 0.0
         lbg, ubg = np.zeros(lay.n_g), np.zeros(lay.n_g)
         lo, hi = lbg[lay.i_limits:], ubg[lay.i_limits:]
+        inf = np.full(n, np.inf)
+        v_max = inf if relaxed else self.v_max
+        speed_lo, speed_hi = [], []
         if lay.elastic:
-            inf = np.full(n, np.inf)
             t_lo = np.full(n, self.t_min / self.force_s)
             t_hi = np.full(n, self.t_max / self.force_s)
             tau = self.tau_max / self.tau_s
-            lo[:] = np.tile(np.concatenate([t_lo, -inf, -tau, -inf, [self.z_min]]), m)
-            hi[:] = np.tile(np.concatenate([inf, t_hi, inf, tau, [np.inf]]), m)
-        elif lay.tension_rows:
-            lo[:] = -np.inf if relaxed else self.t_min / self.force_s
-            hi[:] = np.inf if relaxed else self.t_max / self.force_s
+            if lay.speed_rows:
+                speed_lo, speed_hi = [-v_max, -inf], [inf, v_max]
+            lo[:] = np.tile(np.concatenate([t_lo, -inf, -tau, -inf, [self.z_min],
+                                            *speed_lo]), m)
+            hi[:] = np.tile(np.concatenate([inf, t_hi, inf, tau, [np.inf], *speed_hi]), m)
+            return lbx, ubx, lbg, ubg
+        if lay.speed_rows:
+            speed_lo, speed_hi = [-v_max], [v_max]
+        if lay.tension_rows:
+            t_lo = np.full(n, -np.inf if relaxed else self.t_min / self.force_s)
+            t_hi = np.full(n, np.inf if relaxed else self.t_max / self.force_s)
+            speed_lo, speed_hi = [t_lo, *speed_lo], [t_hi, *speed_hi]
+        if speed_lo:
+            lo[:] = np.tile(np.concatenate(speed_lo), m)
+            hi[:] = np.tile(np.concatenate(speed_hi), m)
         return lbx, ubx, lbg, ubg
 
     def pack(self, lay, guess, mc, tf, tf_ref=None):
@@ -544,24 +570,28 @@ class _Task:
 
     def violations(self, X, V, A, tau, mc):
         """
-        Limit violations at the nodes, in units of m g (tension), r m g (torque) and m.
+        Limit violations at the nodes, in units of m g (tension), r m g (torque), m and m/s.
 
         Returns
         -------
         dict
             limit name -> ndarray (n, m) (or (1, m) for the floor), > 0 where violated.
+        T, L_dot : ndarray, shape (n, m)
+            Tensions and cable speeds.
 
         """
         T = self.model.cable_tensions(X, V, A, tau, mc)
+        L_dot = self.model.kinematics(X, V, A)[1]
         with np.errstate(invalid='ignore'):
             return {'min_tension': (self.t_min - T) / self.force_s,
                     'max_tension': (T - self.t_max) / self.force_s,
                     'max_torque': (np.abs(tau) - self.tau_max[:, None]) / self.tau_s,
-                    'min_height': (self.z_min - X[2:3])}, T
+                    'min_height': (self.z_min - X[2:3]),
+                    'max_speed': np.abs(L_dot) - self.v_max[:, None]}, T, L_dot
 
     def worst_violation(self, t, X, V, A, tau, mc):
         """Return (scaled size, Violation) of the largest violation at the nodes."""
-        table, T = self.violations(X, V, A, tau, mc)
+        table, T, L_dot = self.violations(X, V, A, tau, mc)
         best = (-np.inf, None)
         for name, v in table.items():
             v = np.where(np.isfinite(v), v, -np.inf)
@@ -572,6 +602,9 @@ class _Task:
                 elif name == 'max_torque':
                     item = Violation(name, int(i), float(t[k]), float(tau[i, k]),
                                      float(self.tau_max[i]))
+                elif name == 'max_speed':
+                    item = Violation(name, int(i), float(t[k]), float(L_dot[i, k]),
+                                     float(self.v_max[i]))
                 else:
                     bound = self.t_min if name == 'min_tension' else self.t_max
                     item = Violation(name, int(i), float(t[k]), float(T[i, k]), bound)
@@ -728,8 +761,8 @@ def solve_coarse(robot, start, goal, final_time, *, mc_fixed=None, intervals=30,
     Minimises J = integral_0^tf tau^T tau dt (eq. 32) between rest at `start` and rest at
     `goal` in time `final_time`, with the counterweights fixed (`mc_fixed`) or optimised
     within 0 <= mc <= counterweight_max (balanced mode, `mc_fixed` None), and, when
-    `limits`, T_min <= T_i <= T_max (eq. 15), |tau_i| <= tau_max_i and z >= min_height at
-    the nodes.
+    `limits`, T_min <= T_i <= T_max (eq. 15), |tau_i| <= tau_max_i, z >= min_height and
+    |L_dot_i| <= v_max_i at the nodes.
 
     Attempts, until one converges: from `guess` (default: the minimum-jerk motion with
     inverse-dynamics torques; a given guess is first tried as a warm start, which keeps
@@ -966,8 +999,9 @@ def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_
 
     The same collocation, constraints and limits as `solve_coarse`, with tf a decision
     variable; the objective is tf (1 + 1e-4 J / (r m g)^2), the small second term making
-    the torques unique. Only a finite min_tension or max_torque bounds the motion time
-    (without them cables may push or pull without bound); else the status is 'unbounded'.
+    the torques unique. Only a finite min_tension, max_torque or max_speed bounds the motion
+    time (without them cables may push or pull without bound); else the status is
+    'unbounded'.
     If the NLP does not converge from the minimum-jerk motion within 120 iterations (a
     feasible task takes 20-70), `solve_coarse` at a long
     motion time (10 times the guess, at least 10 s) either shows that no motion time
@@ -1012,9 +1046,10 @@ def fastest_coarse_time(robot, start, goal, *, mc_fixed=None, intervals=30, max_
     def remaining():
         return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
 
-    if not (math.isfinite(task.t_min) or np.any(np.isfinite(task.tau_max))):
-        return done('unbounded', 'neither min_tension nor max_torque is finite: the motion '
-                    'time is not bounded below')
+    if not (math.isfinite(task.t_min) or np.any(np.isfinite(task.tau_max))
+            or task.speed_rows):
+        return done('unbounded', 'none of min_tension, max_torque and max_speed is finite: '
+                    'the motion time is not bounded below')
     distance = float(np.linalg.norm(task.goal - task.start))
     tf_ref = float(final_time_guess) if final_time_guess else (
         2.0 * math.sqrt(2.0 * distance / robot.gravity) + 0.2)

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .bvp import active_set, budget_message, BVPSolution, solve_fixed_set
-from .exact import floor_holds, solve_exact
+from .exact import solve_exact, state_limits_hold
 from .guess import best_counterweights, initial_guess, reference_motion, rescale_time
 from .limits import ConstrainedSystem
 from .pmp import N_CORE
@@ -284,7 +284,8 @@ def solve_with_limits(robot, ends, final_time, options, deadline, J_ref, guess, 
     tf = final_time
 
     def system_at(eps):
-        return ConstrainedSystem(robot, eps * J_ref / tf, delta_fraction * eps)
+        return ConstrainedSystem(robot, eps * J_ref / tf, delta_fraction * eps,
+                                 final_time=tf)
 
     state = {'t': guess.sol.x, 'y': guess.sol.y, 'mc': guess.mc, 'free': guess.free,
              'eps': None, 'iterations': 0, 'history': [], 'best': None}
@@ -366,6 +367,6 @@ def _exact_polish(robot, ends, state, options, deadline, balanced, mc_max, max_n
                                  delta=barrier.delta)
     state['iterations'] += result.iterations
     result.iterations = state['iterations']
-    if result.status != 'success' or not floor_holds(robot, result):
+    if result.status != 'success' or not state_limits_hold(robot, result, system):
         return None
     return result, system

@@ -71,12 +71,24 @@ def refine_at_switches(system, bvp):
     return np.unique(np.concatenate([mesh, extra]))
 
 
-def floor_holds(robot, bvp):
-    """Whether z >= min_height (to `VIOLATION_TOL`) on the dense samples of a solution."""
-    if not np.isfinite(robot.min_height):
+def state_limits_hold(robot, bvp, system):
+    """
+    Whether the state limits hold (to `VIOLATION_TOL`) on the dense samples of a solution.
+
+    z >= min_height and |L_dot_i| <= v_max_i: the exact law keeps their mixed forms, which
+    keep them from a start within them.
+    """
+    floor, speed = np.isfinite(robot.min_height), np.any(np.isfinite(robot.v_max))
+    if not (floor or speed):
         return True
-    z = bvp.sol.sol(dense_times(bvp.sol.x))[2]
-    return bool(np.min(z) >= robot.min_height - VIOLATION_TOL)
+    y = bvp.sol.sol(dense_times(bvp.sol.x))
+    if floor and np.min(y[2]) < robot.min_height - VIOLATION_TOL:
+        return False
+    if speed:
+        L_dot = system.trajectory(y, bvp.mc)[3]
+        if np.any(np.abs(L_dot) > robot.v_max[:, None] + VIOLATION_TOL):
+            return False
+    return True
 
 
 def solve_exact(robot, ends, t, y, mc, free, options, deadline, *, balanced,

@@ -6,7 +6,7 @@ The exact control law and the BVP's right-hand side compiled together: one C cal
 with ~30-40 us of Python and conversion around a few microseconds of work per node. On the
 meshes of solve_bvp (30-100 nodes) that overhead is half the cost. ``law.c`` does the
 three at every node in one call: the CasADi code of the two one-node functions
-(`limits._build_law_functions`), ``pdas.c`` and the loop are one library, built once per
+(`limit_library.build_law_functions`), ``pdas.c`` and the loop are one library, built once per
 number of cables into the compile cache (`codegen.compile_source`). Without a compiler
 the system uses its NumPy path (same results).
 """
@@ -17,9 +17,9 @@ import os
 
 import numpy as np
 
+from .margins import n_margins
 from .pdas import PDAS_ITERATIONS, PDAS_TOL, SOURCE as PDAS_SOURCE
 from .pmp import N_CORE
-from ..model import codegen, dynamics
 from ..model.codegen import compile_source
 
 LAW_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'law.c')
@@ -42,7 +42,7 @@ class CompiledLaw:
         self._function = function
         self.n = n_cables
         self.n_y = N_CORE + n_cables
-        self.k = 4 * n_cables + 2
+        self.k = n_margins(n_cables)
 
     def __call__(self, y, mc, theta, lim, rows, active, with_f):
         """
@@ -100,7 +100,7 @@ class CompiledLaw:
 
 
 @lru_cache(maxsize=None)
-def compiled_law(n_cables, build, key_file):
+def compiled_law(n_cables, build, key_files):
     """
     Return the `CompiledLaw` of n cables, or None (no compiler, or it failed).
 
@@ -110,11 +110,11 @@ def compiled_law(n_cables, build, key_file):
         Number of cables.
     build : callable
         ``build(n)`` returns the CasADi functions ``cbp_law_affine`` and ``cbp_law_f``.
-    key_file : str
-        Source of `build` (it keys the cache with the model's sources).
+    key_files : tuple of str
+        Sources of `build` and the model (they key the cache, with this file).
 
     """
-    files = [key_file, dynamics.__file__, codegen.__file__, os.path.abspath(__file__)]
+    files = [*key_files, os.path.abspath(__file__)]
     library = compile_source([PDAS_SOURCE, LAW_SOURCE], f'cbp_law_{n_cables}',
                              functions=lambda: build(n_cables), key_files=files)
     if library is None:

@@ -1,15 +1,10 @@
 """
 Physical limits inside the optimal control: the constrained control law.
 
-A plan must keep, along the whole motion (`RobotParameters`)::
-
-    T_min <= T_i(X, X_dot, tau, mc) <= T_max      cable tensions, eq. (15)
-    |tau_i| <= tau_max_i                          motor saturation
-    z >= z_min                                    the floor (a pure state constraint)
-
-T and X_ddot are affine in tau for a given state (eqs. 15, 20), so the first two are mixed
-control-state constraints, linear in the control. They enter the indirect method through a
-relaxed logarithmic barrier in the running cost (Hauser and Saccon, 2006)::
+A plan must keep tension, torque, floor and speed limits along the whole motion
+(`margins`: the first two are mixed control-state constraints, linear in the control, the
+floor and the speed enter as mixed forms). They enter the indirect method through a
+relaxed logarithmic barrier in the running cost (Hauser and Saccon, 2006; `barrier`)::
 
     L(x, tau) = tau^T tau + w sum_k phi(g_k(x, tau))
 
@@ -34,265 +29,19 @@ solution, because the torques of any sampled state come from the same control la
 """
 
 from collections import OrderedDict
-from functools import lru_cache
-from types import SimpleNamespace
 
-import casadi as ca
 import numpy as np
 
-from .law import compiled_law
+from .barrier import newton, relaxed_log
+from .limit_library import batched_functions, load_law
+from .margins import floor_row, limit_kinds, limit_vector
 from .pdas import pdas, resolve_singular, solve_batched, working_set_matrix
-from .pmp import CanonicalSystem, N_CORE, split_state
-from ..model import codegen, dynamics
-from ..model.batch import BatchedFunction
-from ..model.codegen import compile_functions
-from ..model.dynamics import (cable_jacobian, cable_lengths, cable_tensions, forward_dynamics,
-                              jacobian_rate, pulley_angles, robot_theta,
-                              symbolic_robot)
+from .pmp import CanonicalSystem, N_CORE
+from ..model.dynamics import robot_theta
 from ..model.robot_model import column
 
-# Stand-ins for a limit that is off (its barrier weight is then zero as well): bounds so far
-# away that the margins are finite and their barrier terms constant.
-NO_TORQUE_LIMIT = 1e12
-NO_TENSION_LIMIT = 1e9
-NO_FLOOR = -1e6
-# Newton iterations of the control law, its line-search halvings, and the step (relative to
-# the torque scale) below which the last, full Newton step leaves an error of its square.
-NEWTON_ITERATIONS = 60
-LINE_SEARCH_HALVINGS = 40
-NEWTON_TOL = 1e-8
-# Relative rounding level of the Newton objective, below which the line search accepts.
-ROUNDING = 1e-13
 # Numbers of nodes whose last law `ConstrainedSystem` keeps (nodes, midpoints, samples).
 LAW_CACHE = 4
-# Layout of the limit vector `lim` of the compiled functions, before the n torque limits:
-# the barrier weight of each kind (0 for a limit that is off), the deltas, the bounds and the
-# scales of the margins.
-(LIM_W_T_MIN, LIM_W_T_MAX, LIM_W_TAU, LIM_W_Z, LIM_DELTA_U, LIM_DELTA_X, LIM_T_MIN, LIM_T_MAX,
- LIM_Z_MIN, LIM_T_REF, LIM_Z_REF, LIM_OMEGA) = range(12)
-N_LIM = 12
-# omega of the exact law's floor, 1/s: z_ddot + 2 omega z_dot + omega^2 (z - z_min) >= 0
-# (`margins`) keeps z >= z_min and differs from it only while the end effector approaches
-# the floor faster than omega times its height. omega = FLOOR_OMEGA_TF / tf, at most
-# FLOOR_OMEGA_MAX: J within 1e-5 of the direct method with the plain bound z >= z_min on
-# the tests' diving task (tf 5.1 s: 8e-7), 3e-6 above omega = 400 / tf on slow dives of
-# 10-20 s, whose first solve from a coarse guess then needs 300-1000 nodes or fails.
-FLOOR_OMEGA_TF = 200.0
-FLOOR_OMEGA_MAX = 40.0
-# Names of the limit kinds, in the order of `LimitKinds` and of `margins`.
-KIND_NAMES = ('min_tension', 'max_tension', 'max_torque', 'min_height')
-
-
-def floor_omega(final_time):
-    """Return omega of the floor's mixed form for a motion of `final_time` s, 1/s."""
-    return float(min(FLOOR_OMEGA_TF / final_time, FLOOR_OMEGA_MAX))
-
-
-def limit_kinds(robot):
-    """
-    Which limits of `robot` are finite: (min_tension, max_tension, max_torque, min_height).
-
-    Returns
-    -------
-    tuple of bool
-
-    """
-    return (bool(np.isfinite(robot.min_tension)), bool(np.isfinite(robot.max_tension)),
-            bool(np.any(np.isfinite(robot.tau_max))), bool(np.isfinite(robot.min_height)))
-
-
-def margins(y, tau, mc, robot, lim):
-    """
-    Normalised margins g_k of all limits, >= 0 where a limit holds.
-
-    Tensions are measured in units of the end effector's weight m g, torques in units of
-    their limit, heights in metres: (T - T_min) / (m g), (T_max - T) / (m g),
-    1 - tau / tau_max, 1 + tau / tau_max, (z - z_min) / z_ref. A limit that is off has a
-    far bound (and weight zero). The first 4 n are mixed (control-state) limits; then the
-    floor, a pure state constraint (for the barrier law), and the floor as the mixed
-    constraint of second order that the exact law keeps instead::
-
-        h = (z - z_min) / z_ref,   h_ddot + 2 omega h_dot + omega^2 h >= 0   (/ omega^2)
-
-    With e = h_dot + omega h it reads e_dot + omega e >= 0: from a start at rest above the
-    floor (e(0) >= 0, h(0) >= 0), e and then h stay >= 0 at every instant. z_ddot is
-    affine in tau, so the exact law treats it like the tension limits: no junction
-    conditions of a pure state constraint, no barrier.
-
-    Returns
-    -------
-    casadi.SX, shape (4 n + 2,)
-
-    """
-    X, X_dot, _, _, _ = split_state(y)
-    X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
-    T = cable_tensions(X, X_dot, X_ddot, tau, mc, robot)
-    tau_max = lim[N_LIM:N_LIM + robot.n_cables]
-    omega = lim[LIM_OMEGA]
-    h = (X[2] - lim[LIM_Z_MIN]) / lim[LIM_Z_REF]
-    return ca.vertcat((T - lim[LIM_T_MIN]) / lim[LIM_T_REF],
-                      (lim[LIM_T_MAX] - T) / lim[LIM_T_REF],
-                      1.0 - tau / tau_max, 1.0 + tau / tau_max, h,
-                      h + (2.0 * X_dot[2] / omega + X_ddot[2] / omega ** 2) / lim[LIM_Z_REF])
-
-
-def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
-    """
-    H = tau^T tau + psi_1^T X_dot + psi_2^T X_ddot - lam^T g: eq. (33) with the limits.
-
-    lam >= 0 are the multipliers of the margins g >= 0: those of the constrained
-    minimisation of H over tau (the exact law, `pdas.pdas`), or lam_k = -w phi'(g_k) of the
-    barrier w sum phi(g_k) in the running cost (the barrier law, `_newton`), whose
-    gradients in the state are the same terms.
-    """
-    X, X_dot, psi_1, psi_2, _ = split_state(y)
-    X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
-    return (ca.sumsqr(tau) + ca.dot(psi_1, X_dot) + ca.dot(psi_2, X_ddot)
-            - ca.dot(lam, margins(y, tau, mc, robot, lim)))
-
-
-# Names of the compiled functions of `_limit_functions`.
-FUNCTION_NAMES = ('affine', 'kkt_jac', 'f', 'f_jac', 'f_jac_rest', 'trajectory')
-
-
-def load_law(n):
-    """Load (building it into the compile cache if needed) the compiled exact law of n cables."""
-    return compiled_law(n, _build_law_functions, __file__)
-
-
-@lru_cache(maxsize=None)
-def _limit_functions(n):
-    """Compiled functions of the constrained system for n cables (loaded from the cache)."""
-    files = [__file__, dynamics.__file__, codegen.__file__]
-    return compile_functions(lambda: _build_limit_functions(n), f'cbp_limits_{n}',
-                             names=FUNCTION_NAMES, key_files=files)
-
-
-def _limit_expressions(n):
-    """Return the inputs and expressions of the constrained system for n cables (SX)."""
-    robot, theta = symbolic_robot(n)
-    n_y = N_CORE + n
-    y, mc, tau = ca.SX.sym('y', n_y), ca.SX.sym('mc', n), ca.SX.sym('tau', n)
-    lam, lim = ca.SX.sym('lam', 4 * n + 2), ca.SX.sym('lim', N_LIM + n)
-    X, X_dot, _, psi_2, _ = split_state(y)
-    H = augmented_hamiltonian(y, tau, lam, mc, robot, lim)
-    X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
-    g = margins(y, tau, mc, robot, lim)
-    # g and psi_2^T X_ddot are affine in tau: g = A tau + b, d(psi_2^T X_ddot)/dtau = q
-    zero = ca.DM.zeros(n)
-    A = ca.jacobian(g, tau)
-    q = ca.gradient(ca.dot(psi_2, X_ddot), tau)
-    return SimpleNamespace(
-        robot=robot, theta=theta, y=y, mc=mc, tau=tau, lam=lam, lim=lim, H=H, g=g,
-        X_ddot=X_ddot, args=[y, tau, lam, mc, theta, lim],
-        affine=[ca.substitute(q, tau, zero), ca.substitute(A, tau, zero),
-                ca.substitute(g, tau, zero)],
-        f=ca.vertcat(X_dot, X_ddot, -ca.gradient(H, X), -ca.gradient(H, X_dot),
-                     -ca.gradient(H, mc)))
-
-
-def _build_limit_functions(n):
-    e = _limit_expressions(n)
-    X, X_dot, _, _, _ = split_state(e.y)
-    H_tau = ca.gradient(e.H, e.tau)
-    J = cable_jacobian(X, e.robot)
-    L_ddot = jacobian_rate(X, X_dot, e.robot) @ X_dot + J @ e.X_ddot
-    functions = [
-        ca.Function('affine', [e.y, e.mc, e.theta, e.lim], e.affine),
-        # H_tau = 2 tau + q - A^T lam and g at fixed (tau, lam): their state derivatives
-        ca.Function('kkt_jac', e.args, ca.cse([ca.jacobian(H_tau, e.y),
-                                               ca.jacobian(H_tau, e.mc),
-                                               ca.jacobian(e.g, e.y), ca.jacobian(e.g, e.mc)])),
-        ca.Function('f', e.args, [e.f]),
-        # the Jacobian of f in two functions, two translation units that compile at once
-        # (24.7k and 18.5k instructions; one would be 43k, 25 s of CPU at -O1)
-        ca.Function('f_jac', e.args, [ca.jacobian(e.f, e.y)]),
-        ca.Function('f_jac_rest', e.args, [ca.jacobian(e.f, e.tau), ca.jacobian(e.f, e.lam),
-                                           ca.jacobian(e.f, e.mc)]),
-        ca.Function('trajectory', e.args,
-                    [e.X_ddot, e.tau, cable_lengths(X, e.robot), J @ X_dot, L_ddot,
-                     pulley_angles(X, e.robot),
-                     cable_tensions(X, X_dot, e.X_ddot, e.tau, e.mc, e.robot)]),
-    ]
-    return functions
-
-
-def _build_law_functions(n):
-    """Return the one-node functions that `law.c` calls: the affine terms and f."""
-    e = _limit_expressions(n)
-    return [ca.Function('cbp_law_affine', [e.y, e.mc, e.theta, e.lim], e.affine),
-            ca.Function('cbp_law_f', e.args, [e.f])]
-
-
-def _relaxed_log(g, delta):
-    """phi, phi' and phi'' of `relaxed_log`, elementwise (NumPy)."""
-    log_branch = g >= delta
-    safe = np.where(log_branch, g, 1.0)
-    u = (g - 2.0 * delta) / delta
-    value = np.where(log_branch, -np.log(safe), 0.5 * u ** 2 - 0.5 - np.log(delta))
-    d1 = np.where(log_branch, -1.0 / safe, u / delta)
-    d2 = np.where(log_branch, 1.0 / safe ** 2, 1.0 / delta ** 2)
-    return value, d1, d2
-
-
-def _newton(tau, q, A, b, w, delta):  # noqa: D417 (q, A, b: the terms of the formula)
-    """
-    Minimise tau^T tau + q^T tau + sum_k w_k phi(A tau + b)_k at every node.
-
-    Parameters
-    ----------
-    tau : ndarray, shape (m, n)
-        Start (one row per node).
-    q : ndarray, shape (m, n)
-    A : ndarray, shape (m, k, n)
-    b : ndarray, shape (m, k)
-    w, delta : ndarray, shape (k,)
-        Barrier weight and delta of each margin.
-
-    Returns
-    -------
-    ndarray, shape (m, n)
-
-    """
-    x = np.array(tau, dtype=float)
-    n = q.shape[1]
-    eye = 2.0 * np.eye(n)
-
-    def value(x, A, b, q):
-        g = np.einsum('mkn,mn->mk', A, x) + b
-        return np.sum(x * x, axis=1) + np.sum(q * x, axis=1) + (
-            _relaxed_log(g, delta)[0] @ w)
-
-    scale = 1.0 + np.max(np.abs(q), axis=1)
-    active = np.arange(x.shape[0])
-    for _ in range(NEWTON_ITERATIONS):
-        xa, Aa, ba, qa = x[active], A[active], b[active], q[active]
-        g = np.einsum('mkn,mn->mk', Aa, xa) + ba
-        phi, d1, d2 = _relaxed_log(g, delta)
-        grad = 2.0 * xa + qa + np.einsum('mkn,mk->mn', Aa, w * d1)
-        hess = eye + np.einsum('mkn,mk,mkl->mnl', Aa, w * d2, Aa)
-        step = -np.linalg.solve(hess, grad[:, :, None])[:, :, 0]
-        # Near the minimiser a full step is exact to second order: take it and stop.
-        done = np.max(np.abs(step), axis=1) <= NEWTON_TOL * scale[active]
-        f0 = np.sum(xa * xa, axis=1) + np.sum(qa * xa, axis=1) + phi @ w
-        slope = np.sum(grad * step, axis=1)
-        t = np.ones(active.size)
-        todo = np.flatnonzero(~done)
-        for _ in range(LINE_SEARCH_HALVINGS):
-            if todo.size == 0:
-                break
-            trial = xa[todo] + t[todo, None] * step[todo]
-            # Armijo, with an allowance for rounding once the decrease is at its level
-            ok = value(trial, Aa[todo], ba[todo], qa[todo]) <= (
-                f0[todo] + 1e-4 * t[todo] * slope[todo] + ROUNDING * (1.0 + np.abs(f0[todo])))
-            todo = todo[~ok]
-            t[todo] *= 0.5
-        x[active] = xa + t[:, None] * step
-        active = active[~done]
-        if active.size == 0:
-            break
-    return x
-
 
 def _exact_law_derivatives(A, active, K, G, k_all, rows):
     """
@@ -352,15 +101,6 @@ def _kkt_matrix(A, active):
     return M
 
 
-@lru_cache(maxsize=None)
-def _batched_functions(n):
-    """Return the functions of `_limit_functions`, evaluated at all nodes per call."""
-    functions = _limit_functions(n)
-    shared = {'affine': (False, True, True, True)}
-    return {name: BatchedFunction(f, shared.get(name, (False,) * 3 + (True,) * 3))
-            for name, f in functions.items()}
-
-
 class ConstrainedSystem:
     """
     The BVP right-hand side with the limits of a robot.
@@ -370,13 +110,14 @@ class ConstrainedSystem:
     control laws:
 
     - barrier (``exact=False``): the torques minimise the augmented Hamiltonian with the
-      relaxed log barrier w sum phi(g_k) of every limit (`_newton`): smooth, for the
+      relaxed log barrier w sum phi(g_k) of every limit (`barrier.newton`): smooth, for the
       first steps of the continuation;
     - exact (``exact=True``): the torques solve the constrained minimisation of H over tau
       subject to the mixed limits (`pdas.pdas`), a continuous, piecewise smooth law that
       switches between arcs. Its Jacobian is that of the active arc (a semismooth Newton
-      method in solve_bvp). The floor enters as its mixed form of second order (see
-      `margins`), like the tension limits.
+      method in solve_bvp). The floor enters as its mixed form of second order, the
+      speed limits as theirs of first order (see `margins.margins`), like the tension
+      limits.
 
     Parameters
     ----------
@@ -392,7 +133,8 @@ class ConstrainedSystem:
     exact : bool
         The exact control law.
     final_time : float
-        Motion time tf, s: sets the floor's omega (`floor_omega`).
+        Motion time tf, s: sets the omegas of the mixed forms (`margins.floor_omega`,
+        `margins.speed_omega`).
 
     """
 
@@ -407,28 +149,22 @@ class ConstrainedSystem:
         self.delta_state = float(delta if delta_state is None else delta_state)
         self.exact = bool(exact)
         finite_tau = np.isfinite(robot.tau_max)
-        tau_max = np.where(finite_tau, robot.tau_max, NO_TORQUE_LIMIT)
-        lim = np.zeros(N_LIM + n)
-        lim[[LIM_W_T_MIN, LIM_W_T_MAX, LIM_W_TAU, LIM_W_Z]] = [self.weight * k for k in kinds]
-        lim[[LIM_DELTA_U, LIM_DELTA_X]] = self.delta, self.delta_state
-        lim[[LIM_T_MIN, LIM_T_MAX, LIM_Z_MIN]] = [
-            robot.min_tension if kinds[0] else -NO_TENSION_LIMIT,
-            robot.max_tension if kinds[1] else NO_TENSION_LIMIT,
-            robot.min_height if kinds[3] else NO_FLOOR]
-        lim[LIM_T_REF] = robot.mass * robot.gravity
-        lim[LIM_Z_REF] = 1.0
-        lim[LIM_OMEGA] = floor_omega(final_time)
-        lim[N_LIM:] = tau_max
+        finite_v = np.isfinite(robot.v_max)
+        lim = limit_vector(robot, self.weight, self.delta, self.delta_state, final_time)
         self.lim = lim.reshape(-1, 1)
-        # the barrier law's weight of each margin (none on the floor's mixed form)
-        self._w = np.array([lim[LIM_W_T_MIN]] * n + [lim[LIM_W_T_MAX]] * n
-                           + [lim[LIM_W_TAU]] * (2 * n) + [lim[LIM_W_Z], 0.0])
-        self._delta = np.array([self.delta] * (4 * n) + [self.delta_state, self.delta])
+        # the barrier law's weight of each margin (none on the floor's mixed form), and
+        # whether any of them depends on tau (else the law is the unconstrained one)
+        w_t_min, w_t_max, w_tau, w_z, w_v = (self.weight * k for k in kinds)
+        self._w = np.array([w_t_min] * n + [w_t_max] * n + [w_tau] * (2 * n)
+                           + [w_z, 0.0] + [w_v] * (2 * n))
+        self._w_mixed = bool(np.any(np.delete(self._w, floor_row(n))))
+        self._delta = np.array([self.delta] * (4 * n) + [self.delta_state, self.delta]
+                               + [self.delta] * (2 * n))
         # the mixed limits that are on: the rows of the exact law's problem
         on = np.concatenate([[kinds[0]] * n, [kinds[1]] * n, finite_tau, finite_tau,
-                             [False, kinds[3]]])
+                             [False, kinds[3]], finite_v, finite_v])
         self._rows = np.flatnonzero(on)
-        self._fns = _batched_functions(n)
+        self._fns = batched_functions(n)
         # the exact law and f in one compiled call (None: the NumPy path)
         self._compiled = load_law(n) if self.exact and self._rows.size else None
         self._free = CanonicalSystem(robot)
@@ -450,11 +186,11 @@ class ConstrainedSystem:
         Returns
         -------
         tau : ndarray, shape (m, n)
-        lam : ndarray, shape (m, 4 n + 2)
+        lam : ndarray, shape (m, 6 n + 2)
             Multipliers of the margins (the barrier's -w phi'(g), or the exact law's).
-        A : ndarray, shape (m, 4 n + 2, n)
+        A : ndarray, shape (m, 6 n + 2, n)
             Margins' dependence on tau (g = A tau + b).
-        D : ndarray, shape (m, 4 n + 2)
+        D : ndarray, shape (m, 6 n + 2)
             -dlam/dg of the barrier terms (w phi''(g)); zero on the exact law's rows.
         active : ndarray of bool, shape (m, len(rows)) or None
             The exact law's active set.
@@ -519,14 +255,14 @@ class ConstrainedSystem:
                     # no KKT point at these states (limits that contradict each other):
                     # the barrier law there
                     W[bad] = self._w
-                    tau[bad] = _newton(-0.5 * q[bad], q[bad], A[bad], b[bad], self._w,
+                    tau[bad] = newton(-0.5 * q[bad], q[bad], A[bad], b[bad], self._w,
                                        self._delta)
                     active[bad] = False
-        elif np.any(self._w[:-2]):
-            tau = _newton(warm[0] if warm is not None else tau, q, A, b, self._w,
+        elif self._w_mixed:
+            tau = newton(warm[0] if warm is not None else tau, q, A, b, self._w,
                           self._delta)
         g = np.einsum('mkn,mn->mk', A, tau) + b
-        _, d1, d2 = _relaxed_log(g, self._delta)
+        _, d1, d2 = relaxed_log(g, self._delta)
         lam, D = -W * d1, W * d2
         if active is not None:
             lam[:, self._rows] += lam_rows * ~bad[:, None]

@@ -92,6 +92,10 @@ class RobotParameters:
     min_height : float
         The floor z_min, m: start, goal and the whole motion keep z >= min_height
         (``-inf``: no floor).
+    max_speed : float or tuple of float
+        Motor speed limit v_max, m/s of cable: |L_dot_i| <= v_max_i along the whole motion
+        (the pulley turns at most v_max_i / r rad/s); one value for every cable or one per
+        cable (``inf``: none). Stored as a tuple of n values.
 
     """
 
@@ -106,6 +110,7 @@ class RobotParameters:
     max_tension: float = math.inf
     max_torque: object = math.inf
     min_height: float = 0.0
+    max_speed: object = math.inf
 
     def __post_init__(self):
         try:
@@ -134,7 +139,7 @@ class RobotParameters:
             raise ValueError('anchors must not be collinear seen from above')
 
     def _check_limits(self, anchors):
-        """Validate and normalise min_tension, max_tension, max_torque and min_height."""
+        """Validate and normalise the limits (tensions, torques, floor, speeds)."""
         n = anchors.shape[0]
         low, high = float(self.min_tension), float(self.max_tension)
         if math.isnan(low) or low == math.inf:
@@ -159,6 +164,15 @@ class RobotParameters:
         object.__setattr__(self, 'max_tension', high)
         object.__setattr__(self, 'max_torque', tuple(float(v) for v in tau_max))
         object.__setattr__(self, 'min_height', floor)
+        try:
+            v_max = np.broadcast_to(np.array(self.max_speed, dtype=float), (n,))
+        except (TypeError, ValueError):
+            raise ValueError(f'max_speed must be one number or {n} numbers (m/s), got '
+                             f'{self.max_speed!r}') from None
+        if np.any(np.isnan(v_max)) or np.any(v_max <= 0.0):
+            raise ValueError(f'max_speed must be > 0 m/s (inf: none), got '
+                             f'{np.asarray(self.max_speed).tolist()}')
+        object.__setattr__(self, 'max_speed', tuple(float(v) for v in v_max))
 
     @property
     def tau_max(self):
@@ -166,15 +180,21 @@ class RobotParameters:
         return np.array(self.max_torque)
 
     @property
+    def v_max(self):
+        """Speed limit of each cable, ndarray shape (n,), m/s."""
+        return np.array(self.max_speed)
+
+    @property
     def has_limits(self):
-        """Whether any tension, torque or floor limit is finite."""
+        """Whether any tension, torque, floor or speed limit is finite."""
         return bool(math.isfinite(self.min_tension) or math.isfinite(self.max_tension)
-                    or np.any(np.isfinite(self.tau_max)) or math.isfinite(self.min_height))
+                    or np.any(np.isfinite(self.tau_max)) or math.isfinite(self.min_height)
+                    or np.any(np.isfinite(self.v_max)))
 
     def without_limits(self):
-        """Return the same robot with every tension, torque and floor limit switched off."""
+        """Return the same robot with every tension, torque, floor and speed limit off."""
         return replace(self, min_tension=-math.inf, max_tension=math.inf,
-                       max_torque=math.inf, min_height=-math.inf)
+                       max_torque=math.inf, min_height=-math.inf, max_speed=math.inf)
 
     @property
     def n_cables(self):

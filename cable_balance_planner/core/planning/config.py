@@ -74,6 +74,9 @@ ROBOT_PARAMETERS = {
                                                  'or one per cable (.inf: none)'),
     'robot.min_height': ('min_height', 0.0, 'z_min, the floor: start, goal and motion keep '
                                             'z >= z_min, m (-.inf: none)'),
+    'robot.max_speed': ('max_speed', math.inf, 'v_max, motor speed limit in m/s of cable: '
+                                               '|L_dot_i| <= v_max_i along the motion; one '
+                                               'value or one per cable (.inf: none)'),
 }
 # Solver parameters: name -> (SolverOptions field, default, description).
 _SOLVER_DOCS = {
@@ -167,7 +170,8 @@ def robot_from_params(params):
             raise ValueError('robot.anchors must hold 3 n numbers (x, y, z of each anchor, '
                              f'n >= 3), got {anchors.size}')
         anchors = anchors.reshape(-1, 3)
-    fields = {field: (_numbers(values, k) if field == 'max_torque' else _number(values, k))
+    per_cable = ('max_torque', 'max_speed')
+    fields = {field: (_numbers(values, k) if field in per_cable else _number(values, k))
               for k, (field, _, _) in ROBOT_PARAMETERS.items() if field}
     try:
         return RobotParameters(anchors=anchors, **fields)

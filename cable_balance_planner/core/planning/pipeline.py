@@ -29,7 +29,7 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     Minimises J = integral_0^tf sum(tau_i^2) dt (eq. 32) from `start` (at rest, or moving
     at `start_velocity`) to rest at `goal` by the indirect method (eqs. 23-37), keeping the
     robot's limits (cable tensions within [T_min, T_max], torques within +-tau_max,
-    z >= min_height) along the whole motion.
+    z >= min_height, cable speeds within +-v_max) along the whole motion.
 
     Parameters
     ----------

@@ -16,7 +16,9 @@ import time
 import numpy as np
 
 from ..indirect.bvp import SolverOptions
-from ..indirect.limits import ConstrainedSystem, load_law
+from ..indirect.limit_library import load_law
+from ..indirect.limits import ConstrainedSystem
+from ..indirect.margins import limit_kinds
 from ..indirect.pmp import CanonicalSystem
 from ..model.ends import Ends
 from ..model.robot_model import RobotModel

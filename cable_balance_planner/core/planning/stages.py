@@ -30,7 +30,7 @@ from ..indirect.bvp import active_set, mass_kkt
 from ..indirect.continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                                      solve_with_limits)
 from ..indirect.guess import coarse_guess
-from ..indirect.limits import limit_kinds
+from ..indirect.margins import limit_kinds
 from ..limit_check import violation_message
 from ..result import PlanResult
 
@@ -255,7 +255,8 @@ def prepare_coarse(robot, intervals, minimum_time=False):
     t0 = time.perf_counter()
     finite = limit_kinds(robot)
     prepare(robot.n_cables, intervals, least_violation=robot.has_limits,
-            minimum_time=minimum_time, tension_rows=finite[0] or finite[1])
+            minimum_time=minimum_time, tension_rows=finite[0] or finite[1],
+            speed_rows=finite[4])
     return time.perf_counter() - t0
 
 
