@@ -11,7 +11,9 @@ CasADi + IPOPT with the same limits, N = 200 intervals (``test/direct_reference.
 the ratios a / b and c / a of the same run (these machines are noisy) and the objectives.
 Tasks: the paper's Path 1 balanced and fixed with ``min_tension: 5`` and fixed with
 ``max_torque`` at 90 % of its unconstrained peak, and seeded random paper-robot tasks with
-``min_tension: 5`` and a torque limit at 95 % of the peak.
+``min_tension: 5`` and a torque limit at 95 % of the peak; then the motor speed limit
+``max_speed`` (issue 20) at 85 % of the unconstrained peak cable speed, with the default
+``min_tension: 0``: Path 1 fixed and balanced, and ``--speed-random`` seeded tasks.
 """
 
 import argparse
@@ -36,6 +38,12 @@ def peak_torque(task, mode):
     return float(np.max(np.abs(result.sample(2001).tau)))
 
 
+def peak_speed(task, mode):
+    """Largest |L_dot| of the unconstrained optimum of the task, m/s."""
+    result = plan(*task, mode=mode, robot=OFF, compare=False)
+    return float(np.max(np.abs(result.sample(2001).L_dot)))
+
+
 def direct(task, mode, robot):
     """Solve with the direct reference and the robot's limits, N = 200."""
     start, goal, tf = task
@@ -44,7 +52,8 @@ def direct(task, mode, robot):
                             counterweights=np.zeros(3) if mode == 'fixed' else None,
                             min_tension=robot.min_tension, max_tension=robot.max_tension,
                             max_torque=np.array(robot.max_torque),
-                            min_height=robot.min_height, n_intervals=200, tol=1e-8)
+                            min_height=robot.min_height, max_speed=robot.v_max,
+                            n_intervals=200, tol=1e-8)
 
 
 def random_tasks(count, seed=11):
@@ -62,7 +71,10 @@ def main():
     parser = argparse.ArgumentParser(description='Cost of the limits.')
     parser.add_argument('--repeat', type=int, default=7)
     parser.add_argument('--random', type=int, default=6)
+    parser.add_argument('--speed-random', type=int, default=2)
     parser.add_argument('--no-direct', action='store_true', help='skip (c)')
+    parser.add_argument('--speed-only', action='store_true',
+                        help='only the max_speed cases')
     args = parser.parse_args()
     cases = [('path1 balanced T>=5', PATH1, 'balanced', {'min_tension': 5.0}),
              ('path1 fixed T>=5', PATH1, 'fixed', {'min_tension': 5.0}),
@@ -72,6 +84,13 @@ def main():
         mode = ('fixed', 'balanced')[k % 2]
         cases.append((f'random {k} {mode}', task, mode,
                       {'min_tension': 5.0, 'max_torque': 0.95 * peak_torque(task, mode)}))
+    speed = [(f'path1 {mode} v<=85%', PATH1, mode) for mode in ('fixed', 'balanced')]
+    for k, task in enumerate(random_tasks(args.speed_random, seed=21)):
+        speed.append((f'speed random {k} ' + ('fixed', 'balanced')[k % 2], task,
+                      ('fixed', 'balanced')[k % 2]))
+    speed = [(name, task, mode, {'max_speed': 0.85 * peak_speed(task, mode)})
+             for name, task, mode in speed]
+    cases = speed if args.speed_only else cases + speed
     print(f'{"task":22s} {"limits ms":>10s} {"none ms":>8s} {"ratio":>6s} {"IPOPT ms":>9s} '
           f'{"IPOPT/lim":>9s}  J limits / J IPOPT - 1')
     for name, task, mode, limits in cases:

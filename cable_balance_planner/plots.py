@@ -37,7 +37,7 @@ OUT_OF_LIMITS = 'beyond the tension limits'
 # Height of the floor (the ground plane of the paper's frame), m: shadows lie on it.
 FLOOR_Z = 0.0
 # Figure names of `write_figures`, in writing order.
-FIGURES = ('position', 'velocity', 'torque', 'tension', 'robot_3d')
+FIGURES = ('position', 'velocity', 'torque', 'tension', 'cable_speed', 'robot_3d')
 
 
 def require_matplotlib():
@@ -227,6 +227,46 @@ def _legend_of_all(axes):
     axes[0].legend(list(entries.values()), list(entries), loc='best', fontsize='small')
 
 
+def plot_cable_speeds(*results, samples=SAMPLES):
+    """
+    Plot the cable speed L_dot_i(t) = (J X_dot)_i of each cable (eq. 3) with its limit.
+
+    The lines +-v_max show the motor speed limit ``max_speed`` (when finite; the pulley
+    turns at L_dot / r) and the intervals where it is active are shaded in the plan's colour.
+
+    Parameters
+    ----------
+    *results : PlanResult
+        Successful plans of the same task.
+    samples : int
+        Uniform samples of each curve.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    """
+    results, trajectories = _check(results, samples)
+    robot = results[0].robot
+    fig, axes = _figure_row(robot.n_cables)
+    for i, ax in enumerate(axes):
+        for result, tr in zip(results, trajectories):
+            ax.plot(tr.t, tr.L_dot[i], label=plan_label(result), gid=plan_name(result),
+                    **STYLES[plan_name(result)])
+        ax.axhline(0.0, color='0.6', linewidth=0.8)
+        v_max = robot.v_max[i]
+        if np.isfinite(v_max):
+            for sign in (1.0, -1.0):
+                ax.axhline(sign * v_max, color='0.3', linestyle=':', gid='max_speed',
+                           label=fr'$\pm v_{{max}}$ = {v_max:g} m/s' if sign > 0 else None)
+        _shade_active(ax, results, i, ('max_speed',))
+        ax.set_title(f'cable {i + 1}')
+        ax.set_ylabel(fr'cable speed $\dot L_{{{i + 1}}}$ (m/s)')
+    _legend_of_all(axes)
+    fig.suptitle(f'Cable speeds, {task_title(results[0])}')
+    return fig
+
+
 def _shade_active(ax, results, cable, limits):
     """Shade, in each plan's colour, the time intervals where one of `limits` is active."""
     for result in results:
@@ -342,7 +382,8 @@ def write_figures(unbalanced, balanced, out_dir, *, samples=SAMPLES, dpi=DPI):
     """
     require_matplotlib()
     makers = {'position': plot_position, 'velocity': plot_velocity, 'torque': plot_torques,
-              'tension': plot_tensions, 'robot_3d': plot_robot}
+              'tension': plot_tensions, 'cable_speed': plot_cable_speeds,
+              'robot_3d': plot_robot}
     os.makedirs(out_dir, exist_ok=True)
     paths = []
     for name in FIGURES:

@@ -13,9 +13,9 @@ import math
 import time
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core.indirect.barrier import relaxed_log
 from cable_balance_planner.core.indirect.bvp import SolverOptions
 from cable_balance_planner.core.indirect.exact import solve_exact
-from cable_balance_planner.core.indirect.barrier import relaxed_log
 from cable_balance_planner.core.indirect.limits import ConstrainedSystem
 from cable_balance_planner.core.model import codegen
 from cable_balance_planner.core.model.ends import Ends

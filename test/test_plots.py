@@ -74,7 +74,8 @@ def test_write_figures_writes_valid_pngs(mpl, plans, tmp_path):
 @pytest.mark.parametrize('make, field', [(plots.plot_position, 'X'),
                                          (plots.plot_velocity, 'X_dot'),
                                          (plots.plot_torques, 'tau'),
-                                         (plots.plot_tensions, 'T')])
+                                         (plots.plot_tensions, 'T'),
+                                         (plots.plot_cable_speeds, 'L_dot')])
 def test_lines_are_the_plan_data(mpl, plans, make, field):
     fig = make(*plans, samples=SAMPLES)
     axes = fig.axes
@@ -111,6 +112,21 @@ def test_tension_figure_marks_minimum_and_bound(mpl, plans):
     # default limits it keeps T >= 0 N, and the axes show the band below the bound.
     assert plans[0].min_tension[1] >= -1e-6 and plans[0].constrained
     assert fig.axes[1].get_ylim()[0] < 0.0
+
+
+def test_speed_figure_draws_the_speed_limit_and_its_arc(mpl):
+    # the unconstrained unbalanced Path 1 runs cable 2 at 1.91 m/s
+    robot = RobotParameters(max_speed=1.6)
+    result = plan(*PATH_1, mode='fixed', robot=robot, compare=False)
+    assert result.success and result.max_abs_cable_speed[1] <= 1.6 + 1e-6
+    arcs = [a for a in result.active_limits if a['limit'] == 'max_speed']
+    assert [a['cable'] for a in arcs] == [2]
+    fig = plots.plot_cable_speeds(result, samples=SAMPLES)
+    for ax in fig.axes:
+        assert {line.get_ydata()[0] for line in ax.get_lines()
+                if line.get_gid() == 'max_speed'} == {1.6, -1.6}
+    spans = [p for p in fig.axes[1].patches if p.get_gid() == 'unbalanced:active:max_speed']
+    assert spans and not fig.axes[0].patches
 
 
 def test_figures_draw_the_limits_and_shade_the_active_arcs(mpl):

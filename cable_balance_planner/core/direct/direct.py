@@ -24,8 +24,8 @@ its O(h^2) error in J (0.2-0.7 % with 30 intervals on the paper's paths, a few p
 on slow balanced moves whose J is small; it falls 4x per doubling of `intervals`) is what
 a guess needs, and the indirect solver makes the result exact. The limits hold at the
 nodes: T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i,
-z >= min_height and |L_dot_i| <= v_max_i (L_dot = J X_dot, eq. 3). The motion always stays below the lowest anchor (by the workspace
-margin): the model holds below the pulleys only, while the paper's equations would let a
+z >= min_height and |L_dot_i| <= v_max_i (L_dot = J X_dot, eq. 3). The motion always stays
+below the lowest anchor (by the workspace margin): the model holds below the pulleys only, while the paper's equations would let a
 cheaper motion pass above them.
 
 With limits, a task that does not converge within a few iterations goes to a
@@ -37,8 +37,8 @@ means 'infeasible', and its worst point is reported; no violation means its poin
 feasible point from which the original NLP converges.
 
 Each NLP is built once per (number of cables, intervals, free or fixed time, tension rows
-or not, elastic or not, speed rows or not) and cached; everything task-specific (start, goal, tf, the robot's
-parameters theta, the limit values, the fixed masses) enters as NLP parameters or bounds,
+or not, elastic or not, speed rows or not) and cached; everything task-specific (start,
+goal, tf, the robot's parameters theta, the limit values, the fixed masses) enters as NLP parameters or bounds,
 so that a solve costs only IPOPT's iterations.
 """
 
@@ -288,8 +288,8 @@ def _problem(n, intervals, free_time, tension_rows, elastic, speed_rows=False):
     `tension_rows`, or, in the elastic variant, tension lo, tension hi, torque lo, torque
     hi (n each) and the floor (1), relaxed by one slack per limit (the torque rows share
     theirs) for the whole motion; then, with `speed_rows`, the cable speeds L_dot = J X_dot
-    (n, m/s; elastic: speed lo and hi, n each, sharing a fifth slack). The objective is J / J_scale with
-    J_scale = tf (r m g)^2 (plus the penalty of the slacks, or tf / tf_ref for the
+    (n, m/s; elastic: speed lo and hi, n each, sharing a fifth slack). The objective is
+    J / J_scale with J_scale = tf (r m g)^2 (plus the penalty of the slacks, or tf / tf_ref for the
     minimum time).
     """
     lay = _Layout(n, intervals, free_time, tension_rows, elastic, speed_rows)

@@ -43,6 +43,7 @@ from ..model.robot_model import column
 # Numbers of nodes whose last law `ConstrainedSystem` keeps (nodes, midpoints, samples).
 LAW_CACHE = 4
 
+
 def _exact_law_derivatives(A, active, K, G, k_all, rows):
     """
     d(tau) and d(lam) of the exact law on its active arcs, from the KKT system of W.
@@ -256,11 +257,11 @@ class ConstrainedSystem:
                     # the barrier law there
                     W[bad] = self._w
                     tau[bad] = newton(-0.5 * q[bad], q[bad], A[bad], b[bad], self._w,
-                                       self._delta)
+                                      self._delta)
                     active[bad] = False
         elif self._w_mixed:
             tau = newton(warm[0] if warm is not None else tau, q, A, b, self._w,
-                          self._delta)
+                         self._delta)
         g = np.einsum('mkn,mn->mk', A, tau) + b
         _, d1, d2 = relaxed_log(g, self._delta)
         lam, D = -W * d1, W * d2

@@ -55,7 +55,7 @@ KIND_NAMES = ('min_tension', 'max_tension', 'max_torque', 'min_height', 'max_spe
 
 
 def n_margins(n):
-    """Number of margins of n cables: tensions, torques (2 n each), floor (2), speeds (2 n)."""
+    """Return the number of margins of n cables: tensions, torques, floor (2), speeds."""
     return 6 * n + 2
 
 
