@@ -43,9 +43,9 @@ def test_the_compiled_jacobians_agree_with_the_dm_call(library):
                 rng.uniform(1.0, 2.0, size=(14, 1))]
         shared = (False, True, True)
     else:
-        f = limit_functions(n)['f_jac']
+        f = limit_functions(n, True)['f_jac']
         args = [rng.normal(size=(12 + n, m)), rng.normal(size=(n, m)),
-                rng.uniform(size=(n_margins(n), m)), rng.uniform(size=(n, 1)),
+                rng.uniform(size=(n_margins(n, True), m)), rng.uniform(size=(n, 1)),
                 rng.uniform(1.0, 2.0, size=(14, 1)),
                 rng.uniform(1.0, 2.0, size=(N_LIM + 2 * n, 1))]
         shared = (False, False, False, True, True, True)

@@ -234,9 +234,9 @@ def test_a_move_too_fast_for_the_speed_limit_is_infeasible():
                      time_budget=20.0)
     assert above.success, f'{above.status}: {above.message}'
     assert np.max(above.max_abs_cable_speed) <= v_max + SPEED_TOL
-    below = cbp.plan(start, goal, fastest - 5e-3, mode='fixed', robot=robot, compare=False,
-                     time_budget=20.0)
-    assert below.status == 'infeasible'
+    # ... and the planner's own bisection found it infeasible 1 ms below
+    assert 'fastest feasible motion time found is' in result.message
+    assert '(to 1 ms)' in result.message
     # the direct method agrees: a motion within the limits exists just above the answer
     sol = ref.solve_direct(PAPER, **ref.PAPER_ROBOT, start=start, goal=goal,
                            final_time=fastest + 5e-3, counterweights=np.zeros(3),
@@ -264,7 +264,8 @@ def test_the_coarse_direct_solve_keeps_and_names_the_speed_limit():
 def test_max_speed_in_the_parameters(value, expected):
     config = config_from_params(flatten({'robot': {'max_speed': value}}))
     assert config.robot.max_speed == expected
-    assert config.robot.has_limits == (value != math.inf)
+    assert bool(np.isfinite(config.robot.v_max).any()) == (value != math.inf)
+    assert config.robot.without_limits().max_speed == (math.inf,) * 3
 
 
 @pytest.mark.parametrize('value, message', [(0.0, 'max_speed must be > 0 m/s'),

@@ -35,14 +35,16 @@ class CompiledLaw:
         ``cbp_law`` of ``law.c``.
     n_cables : int
         Number of cables.
+    speed : bool
+        Built with the speed limit's margins.
 
     """
 
-    def __init__(self, function, n_cables):
+    def __init__(self, function, n_cables, speed):
         self._function = function
         self.n = n_cables
         self.n_y = N_CORE + n_cables
-        self.k = n_margins(n_cables)
+        self.k = n_margins(n_cables, speed)
 
     def __call__(self, y, mc, theta, lim, rows, active, with_f):
         """
@@ -100,7 +102,7 @@ class CompiledLaw:
 
 
 @lru_cache(maxsize=None)
-def compiled_law(n_cables, build, key_files):
+def compiled_law(n_cables, speed, build, key_files):
     """
     Return the `CompiledLaw` of n cables, or None (no compiler, or it failed).
 
@@ -108,19 +110,22 @@ def compiled_law(n_cables, build, key_files):
     ----------
     n_cables : int
         Number of cables.
+    speed : bool
+        With the speed limit's margins (`margins.n_margins`).
     build : callable
-        ``build(n)`` returns the CasADi functions ``cbp_law_affine`` and ``cbp_law_f``.
+        ``build(n, speed)`` returns the CasADi functions ``cbp_law_affine`` and ``cbp_law_f``.
     key_files : tuple of str
         Sources of `build` and the model (they key the cache, with this file).
 
     """
     files = [*key_files, os.path.abspath(__file__)]
-    library = compile_source([PDAS_SOURCE, LAW_SOURCE], f'cbp_law_{n_cables}',
-                             functions=lambda: build(n_cables), key_files=files)
+    name = f'cbp_law_{n_cables}' + ('_speed' if speed else '')
+    library = compile_source([PDAS_SOURCE, LAW_SOURCE], name,
+                             functions=lambda: build(n_cables, speed), key_files=files)
     if library is None:
         return None
     function = library.cbp_law
     function.restype = ctypes.c_int
     function.argtypes = ([ctypes.c_int] * 5 + [ctypes.c_void_p] * 13
                          + [ctypes.c_int, ctypes.c_double, ctypes.c_double])
-    return CompiledLaw(function, n_cables)
+    return CompiledLaw(function, n_cables, speed)

@@ -31,37 +31,47 @@ KEY_FILES = [os.path.abspath(__file__), os.path.abspath(margins_module.__file__)
              dynamics.__file__, codegen.__file__]
 
 
-def load_law(n):
-    """Load (building it into the compile cache if needed) the compiled exact law of n cables."""
-    return compiled_law(n, build_law_functions, tuple(KEY_FILES))
+def library_name(kind, n, speed):
+    """Return the compile cache's name of a library: the kind, n, and the speed rows."""
+    return f'cbp_{kind}_{n}' + ('_speed' if speed else '')
+
+
+def load_law(n, speed=False):
+    """
+    Load (building it into the compile cache if needed) the compiled exact law of n cables.
+
+    `speed`: with the speed limit's margins (`margins.n_margins`).
+    """
+    return compiled_law(n, bool(speed), build_law_functions, tuple(KEY_FILES))
 
 
 @lru_cache(maxsize=None)
-def limit_functions(n):
+def limit_functions(n, speed=False):
     """Compiled functions of the constrained system for n cables (loaded from the cache)."""
-    return compile_functions(lambda: build_limit_functions(n), f'cbp_limits_{n}',
+    return compile_functions(lambda: build_limit_functions(n, speed),
+                             library_name('limits', n, speed),
                              names=FUNCTION_NAMES, key_files=KEY_FILES)
 
 
 @lru_cache(maxsize=None)
-def batched_functions(n):
+def batched_functions(n, speed=False):
     """Return the functions of `limit_functions`, evaluated at all nodes per call."""
-    functions = limit_functions(n)
+    functions = limit_functions(n, speed)
     shared = {'affine': (False, True, True, True)}
     return {name: BatchedFunction(f, shared.get(name, (False,) * 3 + (True,) * 3))
             for name, f in functions.items()}
 
 
-def limit_expressions(n):
+def limit_expressions(n, speed):
     """Return the inputs and expressions of the constrained system for n cables (SX)."""
     robot, theta = symbolic_robot(n)
     n_y = N_CORE + n
     y, mc, tau = ca.SX.sym('y', n_y), ca.SX.sym('mc', n), ca.SX.sym('tau', n)
-    lam, lim = ca.SX.sym('lam', n_margins(n)), ca.SX.sym('lim', N_LIM + 2 * n)
+    lam, lim = ca.SX.sym('lam', n_margins(n, speed)), ca.SX.sym('lim', N_LIM + 2 * n)
     X, X_dot, _, psi_2, _ = split_state(y)
-    H = augmented_hamiltonian(y, tau, lam, mc, robot, lim)
+    H = augmented_hamiltonian(y, tau, lam, mc, robot, lim, speed)
     X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
-    g = margins(y, tau, mc, robot, lim)
+    g = margins(y, tau, mc, robot, lim, speed)
     # g and psi_2^T X_ddot are affine in tau: g = A tau + b, d(psi_2^T X_ddot)/dtau = q
     zero = ca.DM.zeros(n)
     A = ca.jacobian(g, tau)
@@ -75,9 +85,9 @@ def limit_expressions(n):
                      -ca.gradient(H, mc)))
 
 
-def build_limit_functions(n):
+def build_limit_functions(n, speed):
     """Return the CasADi functions `FUNCTION_NAMES` of the constrained system of n cables."""
-    e = limit_expressions(n)
+    e = limit_expressions(n, speed)
     X, X_dot, _, _, _ = split_state(e.y)
     H_tau = ca.gradient(e.H, e.tau)
     J = cable_jacobian(X, e.robot)
@@ -102,8 +112,8 @@ def build_limit_functions(n):
     return functions
 
 
-def build_law_functions(n):
+def build_law_functions(n, speed):
     """Return the one-node functions that `law.c` calls: the affine terms and f."""
-    e = limit_expressions(n)
+    e = limit_expressions(n, speed)
     return [ca.Function('cbp_law_affine', [e.y, e.mc, e.theta, e.lim], e.affine),
             ca.Function('cbp_law_f', e.args, [e.f])]

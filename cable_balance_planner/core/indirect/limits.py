@@ -156,18 +156,20 @@ class ConstrainedSystem:
         # the barrier law's weight of each margin (none on the floor's mixed form), and
         # whether any of them depends on tau (else the law is the unconstrained one)
         w_t_min, w_t_max, w_tau, w_z, w_v = (self.weight * k for k in kinds)
+        # (the speed rows only in the functions built with them: robots with a max_speed)
+        self.speed = speed = kinds[4]
         self._w = np.array([w_t_min] * n + [w_t_max] * n + [w_tau] * (2 * n)
-                           + [w_z, 0.0] + [w_v] * (2 * n))
+                           + [w_z, 0.0] + [w_v] * (2 * n * speed))
         self._w_mixed = bool(np.any(np.delete(self._w, floor_row(n))))
         self._delta = np.array([self.delta] * (4 * n) + [self.delta_state, self.delta]
-                               + [self.delta] * (2 * n))
+                               + [self.delta] * (2 * n * speed))
         # the mixed limits that are on: the rows of the exact law's problem
         on = np.concatenate([[kinds[0]] * n, [kinds[1]] * n, finite_tau, finite_tau,
-                             [False, kinds[3]], finite_v, finite_v])
+                             [False, kinds[3]]] + [finite_v, finite_v] * speed)
         self._rows = np.flatnonzero(on)
-        self._fns = batched_functions(n)
+        self._fns = batched_functions(n, speed)
         # the exact law and f in one compiled call (None: the NumPy path)
-        self._compiled = load_law(n) if self.exact and self._rows.size else None
+        self._compiled = load_law(n, speed) if self.exact and self._rows.size else None
         self._free = CanonicalSystem(robot)
         self._warm = {}     # number of nodes -> torques, active set of the last call
         # number of nodes -> y, mc, the law and f of the last call (least recent first)
@@ -187,11 +189,12 @@ class ConstrainedSystem:
         Returns
         -------
         tau : ndarray, shape (m, n)
-        lam : ndarray, shape (m, 6 n + 2)
-            Multipliers of the margins (the barrier's -w phi'(g), or the exact law's).
-        A : ndarray, shape (m, 6 n + 2, n)
+        lam : ndarray, shape (m, k)
+            Multipliers of the k = `margins.n_margins` margins (the barrier's -w phi'(g), or
+            the exact law's).
+        A : ndarray, shape (m, k, n)
             Margins' dependence on tau (g = A tau + b).
-        D : ndarray, shape (m, 6 n + 2)
+        D : ndarray, shape (m, k)
             -dlam/dg of the barrier terms (w phi''(g)); zero on the exact law's rows.
         active : ndarray of bool, shape (m, len(rows)) or None
             The exact law's active set.

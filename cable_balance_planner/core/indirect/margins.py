@@ -54,9 +54,14 @@ SPEED_OMEGA_MAX = 200.0
 KIND_NAMES = ('min_tension', 'max_tension', 'max_torque', 'min_height', 'max_speed')
 
 
-def n_margins(n):
-    """Return the number of margins of n cables: tensions, torques, floor (2), speeds."""
-    return 6 * n + 2
+def n_margins(n, speed):
+    """
+    Return the number of margins of n cables: tensions, torques, floor (2), speeds.
+
+    The speed rows (2 n) exist only in the functions built with `speed` (robots with a
+    finite max_speed): the others keep the smaller system (a quarter less work per node).
+    """
+    return 6 * n + 2 if speed else 4 * n + 2
 
 
 def floor_row(n):
@@ -126,7 +131,7 @@ def limit_vector(robot, weight, delta, delta_state, final_time):
     return lim
 
 
-def margins(y, tau, mc, robot, lim):
+def margins(y, tau, mc, robot, lim, speed):
     """
     Normalised margins g_k of all limits, >= 0 where a limit holds.
 
@@ -147,11 +152,12 @@ def margins(y, tau, mc, robot, lim):
 
         s = (v_max - L_dot_i) / v_ref,   s_dot + omega_v s >= 0   (/ omega_v)
 
-    and the same for v_max + L_dot_i: s(0) > 0 at rest, so s >= 0 at every instant.
+    and the same for v_max + L_dot_i: s(0) > 0 at rest, so s >= 0 at every instant (only
+    if `speed`).
 
     Returns
     -------
-    casadi.SX, shape (6 n + 2,)
+    casadi.SX, shape (n_margins(n, speed),)
 
     """
     X, X_dot, _, _, _ = split_state(y)
@@ -167,14 +173,13 @@ def margins(y, tau, mc, robot, lim):
     L_ddot = jacobian_rate(X, X_dot, robot) @ X_dot + J @ X_ddot    # eq. (7)
     speed_up = (v_max - L_dot - L_ddot / omega_v) / lim[LIM_V_REF]
     speed_down = (v_max + L_dot + L_ddot / omega_v) / lim[LIM_V_REF]
-    return ca.vertcat((T - lim[LIM_T_MIN]) / lim[LIM_T_REF],
-                      (lim[LIM_T_MAX] - T) / lim[LIM_T_REF],
-                      1.0 - tau / tau_max, 1.0 + tau / tau_max, h,
-                      h + (2.0 * X_dot[2] / omega + X_ddot[2] / omega ** 2) / lim[LIM_Z_REF],
-                      speed_up, speed_down)
+    rows = [(T - lim[LIM_T_MIN]) / lim[LIM_T_REF], (lim[LIM_T_MAX] - T) / lim[LIM_T_REF],
+            1.0 - tau / tau_max, 1.0 + tau / tau_max, h,
+            h + (2.0 * X_dot[2] / omega + X_ddot[2] / omega ** 2) / lim[LIM_Z_REF]]
+    return ca.vertcat(*rows, speed_up, speed_down) if speed else ca.vertcat(*rows)
 
 
-def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
+def augmented_hamiltonian(y, tau, lam, mc, robot, lim, speed):
     """
     H = tau^T tau + psi_1^T X_dot + psi_2^T X_ddot - lam^T g: eq. (33) with the limits.
 
@@ -186,4 +191,4 @@ def augmented_hamiltonian(y, tau, lam, mc, robot, lim):
     X, X_dot, psi_1, psi_2, _ = split_state(y)
     X_ddot = forward_dynamics(X, X_dot, tau, mc, robot)
     return (ca.sumsqr(tau) + ca.dot(psi_1, X_dot) + ca.dot(psi_2, X_ddot)
-            - ca.dot(lam, margins(y, tau, mc, robot, lim)))
+            - ca.dot(lam, margins(y, tau, mc, robot, lim, speed)))

@@ -317,7 +317,7 @@ def load_models(robot):
     builds = [lambda: CanonicalSystem(robot), lambda: RobotModel(robot)]
     if robot.has_limits:
         builds += [lambda: ConstrainedSystem(robot, 1.0, 1.0),
-                   lambda: load_law(robot.n_cables)]
+                   lambda: load_law(robot.n_cables, limit_kinds(robot)[4])]
     builders = [threading.Thread(target=_build_quietly, args=(build,),
                                  name='cbp-library-build', daemon=True) for build in builds]
     for builder in builders:
