@@ -25,8 +25,8 @@ on slow balanced moves whose J is small; it falls 4x per doubling of `intervals`
 a guess needs, and the indirect solver makes the result exact. The limits hold at the
 nodes: T_min <= T_i <= T_max with T from eq. (15), |tau_i| <= tau_max_i,
 z >= min_height and |L_dot_i| <= v_max_i (L_dot = J X_dot, eq. 3). The motion always stays
-below the lowest anchor (by the workspace margin): the model holds below the pulleys only, while the paper's equations would let a
-cheaper motion pass above them.
+below the lowest anchor (by the workspace margin): the model holds below the pulleys only,
+while the paper's equations would let a cheaper motion pass above them.
 
 With limits, a task that does not converge within a few iterations goes to a
 least-violation (elastic) solve of the same problem, which is always feasible: it
@@ -38,8 +38,8 @@ feasible point from which the original NLP converges.
 
 Each NLP is built once per (number of cables, intervals, free or fixed time, tension rows
 or not, elastic or not, speed rows or not) and cached; everything task-specific (start,
-goal, tf, the robot's parameters theta, the limit values, the fixed masses) enters as NLP parameters or bounds,
-so that a solve costs only IPOPT's iterations.
+goal, tf, the robot's parameters theta, the limit values, the fixed masses) enters as NLP
+parameters or bounds, so that a solve costs only IPOPT's iterations.
 """
 
 from dataclasses import dataclass, field
