@@ -75,6 +75,8 @@ def main():
     parser.add_argument('--no-direct', action='store_true', help='skip (c)')
     parser.add_argument('--speed-only', action='store_true',
                         help='only the max_speed cases')
+    parser.add_argument('--time-budget', type=float, default=None,
+                        help="the plans' time budget, s (default: the planner's)")
     args = parser.parse_args()
     cases = [('path1 balanced T>=5', PATH1, 'balanced', {'min_tension': 5.0}),
              ('path1 fixed T>=5', PATH1, 'fixed', {'min_tension': 5.0}),
@@ -93,13 +95,14 @@ def main():
     cases = speed if args.speed_only else cases + speed
     print(f'{"task":22s} {"limits ms":>10s} {"none ms":>8s} {"ratio":>6s} {"IPOPT ms":>9s} '
           f'{"IPOPT/lim":>9s}  J limits / J IPOPT - 1')
+    budget = {} if args.time_budget is None else {'time_budget': args.time_budget}
     for name, task, mode, limits in cases:
         robot = RobotParameters(**limits)
-        plan(*task, mode=mode, robot=robot, compare=False)                  # warm-up
-        t_lim, res = median_time(lambda: plan(*task, mode=mode, robot=robot, compare=False),
-                                 args.repeat)
-        t_off, _ = median_time(lambda: plan(*task, mode=mode, robot=OFF, compare=False),
-                               args.repeat)
+        plan(*task, mode=mode, robot=robot, compare=False, **budget)        # warm-up
+        t_lim, res = median_time(lambda: plan(*task, mode=mode, robot=robot, compare=False,
+                                              **budget), args.repeat)
+        t_off, _ = median_time(lambda: plan(*task, mode=mode, robot=OFF, compare=False,
+                                            **budget), args.repeat)
         if args.no_direct:
             t_dir, gap = math.nan, math.nan
         else:

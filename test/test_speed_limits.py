@@ -218,6 +218,7 @@ def test_json_reports_the_cable_speeds_and_the_limit(plans):
 INFEASIBLE = (PATH1[0], PATH1[1], 0.8, 1.0)
 
 
+@pytest.mark.slow
 def test_a_move_too_fast_for_the_speed_limit_is_infeasible():
     start, goal, tf, v_max = INFEASIBLE
     robot = cbp.RobotParameters(max_speed=v_max)
