@@ -21,6 +21,7 @@ import argparse
 import json
 import math
 import os
+import subprocess
 
 import cable_balance_planner as cbp
 from cable_balance_planner.core.direct.direct import solve_coarse
@@ -275,6 +276,33 @@ def test_max_speed_in_the_parameters(value, expected):
 def test_bad_max_speed_is_a_one_line_error(value, message):
     with pytest.raises(ValueError, match=message):
         config_from_params(flatten({'robot': {'max_speed': value}}))
+
+
+def test_the_node_and_the_cli_read_max_speed_from_the_parameters_file(tmp_path):
+    """robot.max_speed in a parameters file: one value or one per cable, node and CLI alike."""
+    planner_client = pytest.importorskip('planner_client')
+    path = tmp_path / 'robot.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    robot:\n      max_speed: [1.5, 2.0, 2.5]\n')
+    node = planner_client.NodeProcess('--params-file', str(path), '-p', 'record:=false')
+    try:
+        with planner_client.rclpy_context() as context:
+            client = planner_client.PlannerClient(context)
+            try:
+                assert client.wait_ready(), node.output()
+                got = client.get_parameters('robot.max_speed')
+            finally:
+                client.destroy()
+        assert list(got['robot.max_speed']) == [1.5, 2.0, 2.5]
+    finally:
+        assert node.stop() == 0, node.output()
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    robot: {max_speed: -1.0}\n')
+    cli = subprocess.run([planner_client.executable('cable-balance-plan'), '--start', '0.5',
+                          '-0.3', '1.1', '--goal', '-0.1', '0.45', '0.3', '--final-time', '1',
+                          '--config', str(bad), '--json'], capture_output=True, text=True,
+                         timeout=120)
+    assert cli.returncode == 2 and cli.stdout == ''
+    assert cli.stderr.count('\n') == 1 and 'max_speed must be > 0 m/s' in cli.stderr
 
 
 def write_reference():
