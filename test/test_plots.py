@@ -193,7 +193,7 @@ def test_cli_plot_writes_figures_and_keeps_json(mpl, tmp_path, capsys):
     assert rc == 0
     data = json.loads(out)
     assert data['status'] == 'success' and len(data['trajectory']['t']) == 5
-    assert err == f'cable-balance-plan: wrote 5 figures to {out_dir}\n'
+    assert err == f'cable-balance-plan: wrote {len(plots.FIGURES)} figures to {out_dir}\n'
     for name in plots.FIGURES:
         png_size(out_dir / f'{name}.png')
 
