@@ -26,7 +26,8 @@ import statistics
 import sys
 import time
 
-from cable_balance_planner.core.planning.design import design_counterweights, RandomMoves
+from cable_balance_planner.core.planning.design import design_counterweights
+from cable_balance_planner.core.planning.workload import RandomMoves
 import numpy as np
 
 

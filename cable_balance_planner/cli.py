@@ -12,7 +12,7 @@ import time
 
 from .console import run
 from .core import fastest_time, plan
-from .core.planning.config import config_from_params, load_config
+from .core.planning.config import config_from_params, load_config, MAX_SAMPLES
 from .core.report import format_table, limits_of, to_json_dict
 from .plots import plan_name, require_matplotlib, write_figures
 
@@ -79,8 +79,8 @@ def main(argv=None):
         counterweights = args.counterweights
         if counterweights is None and mode == 'fixed' and config.params['counterweights']:
             counterweights = config.params['counterweights']
-        if args.samples < 2:
-            raise ValueError(f'--samples must be >= 2, got {args.samples}')
+        if not 2 <= args.samples <= MAX_SAMPLES:
+            raise ValueError(f'--samples must be from 2 to {MAX_SAMPLES}, got {args.samples}')
         if args.fastest:
             if args.start_velocity is not None and any(args.start_velocity):
                 raise ValueError('--fastest plans from rest: no --start-velocity')

@@ -3,18 +3,28 @@ Console-script entry points that end quietly: a closed pipe, Ctrl-C, no tracebac
 
 ``cable-balance-plan --json | head -c 10`` closes stdout early: the planner then stops
 writing and exits with code 141 (128 + SIGPIPE, what a shell reports for a process killed by
-a broken pipe), without a traceback. Ctrl-C exits with code 130 (128 + SIGINT).
+a broken pipe), without a traceback. Ctrl-C exits with code 130 (128 + SIGINT) within
+`INTERRUPT_GRACE` seconds: it raises KeyboardInterrupt in the program (which shuts its
+pool down) and, should the program not have ended by then (a solve in C that does not
+look at signals, a pool that does not stop), ends its child processes and exits at once.
 """
 
+import multiprocessing
 import os
+import signal
 import sys
+import threading
 
 BROKEN_PIPE_EXIT = 141
 INTERRUPT_EXIT = 130
+# Seconds from Ctrl-C to the exit, at most.
+INTERRUPT_GRACE = 0.5
 
 
 def run(main):
     """Call ``main()`` (returns the exit code) and exit with it; see the module docstring."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _on_interrupt)
     try:
         code = main()
         sys.stdout.flush()
@@ -24,6 +34,26 @@ def run(main):
     except KeyboardInterrupt:
         code = INTERRUPT_EXIT
     sys.exit(code)
+
+
+def _on_interrupt(signum, frame):
+    """SIGINT: arm the hard exit, then interrupt the program."""
+    timer = threading.Timer(INTERRUPT_GRACE, _exit_now)
+    timer.daemon = True
+    timer.start()
+    raise KeyboardInterrupt
+
+
+def _exit_now():
+    """End the child processes and exit with `INTERRUPT_EXIT` (no clean-up left to wait for)."""
+    for child in multiprocessing.active_children():
+        child.terminate()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(INTERRUPT_EXIT)
 
 
 def _silence_stdout():

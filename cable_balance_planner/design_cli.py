@@ -18,8 +18,10 @@ import os
 import sys
 import time
 
+from .console import run
 from .core.planning.config import config_from_params, load_config
-from .core.planning.design import design_counterweights, load_workload
+from .core.planning.design import check_workers, design_counterweights
+from .core.planning.workload import load_workload
 from .core.report import _clean, summary
 
 PROG = 'cable-balance-design'
@@ -71,8 +73,11 @@ def main(argv=None):
             print(f'{PROG}: error: --plot {args.plot}: {reason}', file=sys.stderr)
             return 2
     try:
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f'--workers must be >= 1, got {args.workers}')
+        if args.workers is not None:
+            try:
+                check_workers(args.workers)
+            except ValueError as error:
+                raise ValueError(f'--{error}') from None
         config = load_config(args.config) if args.config else config_from_params({})
         tasks, random_moves = load_workload(args.workload)
         started = time.perf_counter()
@@ -247,8 +252,8 @@ def write_design_figures(design, out_dir):
 
 
 def main_entry():
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point (a closed pipe or Ctrl-C ends it quietly)."""
+    run(main)
 
 
 if __name__ == '__main__':

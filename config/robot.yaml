@@ -46,6 +46,7 @@ cable_balance_planner:
     queue_size: 10            # requests waiting while a plan is solved; more get an ERROR status
     max_final_time: 60.0      # s: a request with a longer tf gets an ERROR status at once
     max_samples: 100000       # points of one plan (tf x sample_rate + 1); more: ERROR at once
+    max_moves: 100            # moves of one task request (points - 1); more: ERROR at once
     # Closed loop (node only): plan a goal_pose from the measured state, replan in motion.
     start_source: auto        # auto: measured once a joint state has arrived; measured; last_goal
     joint_states_topic: /joint_states  # sensor_msgs/JointState, joints pulley_1..n (start-up)

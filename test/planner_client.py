@@ -269,6 +269,21 @@ class PlannerClient:
         self.pubs[topic].publish(msg)
         return self.reply(request_id, before, timeout)
 
+    def send_when_compiled(self, topic, msg, timeout=REPLY_TIMEOUT):
+        """
+        Send a request until it is not refused for a compile in progress; return its reply.
+
+        After a parameter change that needs new compiled code (another number of cables),
+        the node answers ``not planned: compiling ...`` until it has built it.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            reply = self.send(topic, msg, timeout)
+            if not reply.status.message.startswith('not planned: compiling'):
+                return reply
+            assert time.monotonic() < deadline, 'still compiling'
+            self.spin_for(0.5)
+
     def reply(self, request_id, before, timeout=REPLY_TIMEOUT):
         """Wait for the plan_status of `request_id`; see `send`."""
         def find():

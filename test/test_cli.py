@@ -98,7 +98,7 @@ def test_table_output():
 def test_solver_failure_exits_1_with_a_status(tmp_path):
     config = tmp_path / 'robot.yaml'
     config.write_text('cable_balance_planner:\n  ros__parameters:\n'
-                      '    solver: {time_budget: 1.0e-5}\n')
+                      '    solver: {time_budget: 1.0e-3}\n')
     proc = run(*PATH1, '--json', '--config', str(config))
     assert proc.returncode == 1
     out = json.loads(proc.stdout)
@@ -125,7 +125,7 @@ BAD_INPUT = [
      "counterweights are given only in mode 'fixed'; mode 'balanced' finds them"),
     (PATH1 + ['--config', '/nonexistent/robot.yaml'],
      'cannot read config /nonexistent/robot.yaml: No such file or directory'),
-    (PATH1 + ['--samples', '1'], '--samples must be >= 2, got 1'),
+    (PATH1 + ['--samples', '1'], '--samples must be from 2 to 1000000, got 1'),
     (PATH1[:-2], 'the following arguments are required: --final-time'),
 ]
 
@@ -142,9 +142,9 @@ BAD_CONFIGS = [
     ('robot: [1, 2', 'is not valid YAML'),
     ('other_node:\n  ros__parameters: {}', "must hold 'cable_balance_planner: ros__parameters"),
     ('cable_balance_planner:\n  ros__parameters:\n    robot: {mass: -3.0}',
-     'robot.mass must be finite and > 0, got -3.0'),
+     'robot.mass must be from 0.001 to 10000 kg, got -3'),
     ('cable_balance_planner:\n  ros__parameters:\n    robot: {pulley_radius: 0.0}',
-     'robot.pulley_radius must be finite and > 0, got 0.0'),
+     'robot.pulley_radius must be from 0.001 to 10 m, got 0'),
     ('cable_balance_planner:\n  ros__parameters:\n    robot: {mass: heavy}',
      "robot.mass must be a number, got 'heavy'"),
     ('cable_balance_planner:\n  ros__parameters:\n    robot: {masss: 3.0}',
@@ -155,9 +155,9 @@ BAD_CONFIGS = [
      '    robot: {anchors: [0., 0., 1., 1., 1., 1., 2., 2., 1.]}',
      'robot.anchors must not be collinear seen from above'),
     ('cable_balance_planner:\n  ros__parameters:\n    robot: {counterweight_max: -1.0}',
-     'robot.counterweight_max must be >= 0 (inf: unbounded), got -1.0'),
+     'robot.counterweight_max must be from 0 to 100000 kg (or .inf: none), got -1'),
     ('cable_balance_planner:\n  ros__parameters:\n    solver: {max_nodes: 5}',
-     'solver.max_nodes must be an integer >= 10, got 5'),
+     'solver.max_nodes must be from 10 to 50000 nodes, got 5'),
 ]
 
 

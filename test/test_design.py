@@ -13,8 +13,9 @@ import subprocess
 import sys
 
 from cable_balance_planner.core.model.robot import paper_robot, RobotParameters
-from cable_balance_planner.core.planning.design import (design_counterweights, draw_moves,
-                                                        parse_workload, RandomMoves, TaskSpec)
+from cable_balance_planner.core.planning.design import design_counterweights
+from cable_balance_planner.core.planning.workload import (draw_moves, parse_workload,
+                                                          RandomMoves, TaskSpec)
 from direct_task_reference import solve_direct_task
 import numpy as np
 from numpy.testing import assert_allclose
@@ -252,7 +253,7 @@ def test_bad_workers_and_robot(tmp_path):
     path = write(tmp_path, {'tasks': [CYCLE]})
     proc = run(path, '--workers', 0)
     assert proc.returncode == 2 and proc.stderr.count('\n') == 1
-    assert '--workers must be >= 1' in proc.stderr
+    assert '--workers must be from 1 to ' in proc.stderr
     # a robot whose workspace does not hold the task
     small = RobotParameters(anchors=((-0.5, -0.3, 1.5), (0.5, -0.3, 1.5), (0.0, 0.6, 1.5)))
     spec = TaskSpec('pick and place', tuple(map(tuple, CYCLE['waypoints'])),

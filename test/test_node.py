@@ -215,7 +215,11 @@ def test_requests_are_queued_and_served_in_order(client):
     ('final_time', 'two', 'Wrong parameter type'),
     ('start_position', [0.0, 0.0, 2.0], 'outside the workspace'),
     ('counterweights', [1.0, 2.0], 'counterweights must be empty or 3 values'),
-    ('robot.mass', -1.0, 'mass must be finite and > 0'),
+    ('robot.mass', -1.0, 'robot.mass must be from 0.001 to 10000 kg, got -1'),
+    ('robot.mass', 1e300, 'robot.mass must be from 0.001 to 10000 kg, got 1e+300'),
+    ('robot.damping', 1e9, 'robot.damping must be from 0 to 10000 N m s'),
+    ('solver.initial_nodes', 100000, 'solver.initial_nodes must be from 3 to 2000 nodes'),
+    ('robot.anchors', [0.5] * 51, 'robot.anchors must hold at most 16 anchors'),
     ('robot.anchors', [0.0, 0.0, 1.0], 'robot.anchors must hold 3 n numbers'),
     ('pulley_trajectory_fields', ['positions', 'torque'], 'unknown field'),
     ('stamp_policy', 'later', 'stamp_policy must be one of'),
@@ -363,10 +367,10 @@ def test_invalid_start_up_parameters_exit_2(args, match):
 def test_four_cable_robot_from_parameters(client):
     square = [-1.0, -1.0, 1.5, 1.0, -1.0, 1.5, 1.0, 1.0, 1.5, -1.0, 1.0, 1.5]
     with parameters(client, {'robot.anchors': square}):
-        # the first four-cable request may compile that size's libraries (minutes on a
-        # loaded machine, on an empty cache): not in the reply's time bound
-        reply = client.send('plan_request', plan_request((0.2, -0.2, 0.8), (-0.2, 0.2, 0.5),
-                                                         TF), timeout=READY_TIMEOUT)
+        # issue 23: the four-cable libraries are compiled before the request is planned
+        # (requests meanwhile are answered 'compiling'), not inside its time budget
+        reply = client.send_when_compiled('plan_request', plan_request(
+            (0.2, -0.2, 0.8), (-0.2, 0.2, 0.5), TF), timeout=300.0)
     assert reply.level == 'OK', reply.status.message
     names = ['pulley_1', 'pulley_2', 'pulley_3', 'pulley_4']
     assert reply.outputs['pulley_trajectory'].joint_names == names

@@ -21,7 +21,7 @@ from planner_client import goal_pose as goal_pose_msg, plan_request
 import pytest
 
 PARAMS = {'frame_id': 'world', 'final_time': 1.0, 'sample_rate': 100.0,
-          'max_final_time': 60.0, 'max_samples': 100000}
+          'max_final_time': 60.0, 'max_samples': 100000, 'max_moves': 100}
 
 
 @pytest.mark.parametrize('text, escaped', [

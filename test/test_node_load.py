@@ -151,9 +151,11 @@ def test_burst_gets_every_status_and_the_bag_holds_every_request(context, tmp_pa
 
 def test_limits_are_answered_at_once_and_sigterm_ends_a_long_solve(context, tmp_path):
     # a solve that runs into its 120 s budget, so the node is busy when the others arrive
+    # (the largest meshes the parameters allow and the tightest tolerance)
     node = NodeProcess('-p', 'record:=true', '-p', f'record_dir:={tmp_path}',
-                       '-p', 'solver.time_budget:=120.0', '-p', 'solver.max_nodes:=100000',
-                       '-p', 'solver.initial_nodes:=20000', '-p', 'max_samples:=1000',
+                       '-p', 'solver.time_budget:=120.0', '-p', 'solver.max_nodes:=50000',
+                       '-p', 'solver.initial_nodes:=2000', '-p', 'solver.tol:=1e-10',
+                       '-p', 'max_samples:=1000',
                        '-r', '__ns:=/limits')
     listener = Listener(context, '/limits')
     try:

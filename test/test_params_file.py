@@ -43,7 +43,13 @@ REFUSED = [
      'config {path}: robot.anchors must not mix integers and floats (a ROS 2 array holds one '
      'type): write 1.0, not 1'),
     ('bad value', '/**:\n  ros__parameters:\n    robot: {mass: -4}\n',
-     'config {path}: robot.mass must be finite and > 0, got -4.0'),
+     'config {path}: robot.mass must be from 0.001 to 10000 kg, got -4'),
+    # issue 23: the node started, never planned and never said so (an overflow in its
+    # warm-up); every number of the file has a physically meaningful range
+    ('mass 1e300', '/**:\n  ros__parameters:\n    robot: {mass: 1.0e300}\n',
+     'config {path}: robot.mass must be from 0.001 to 10000 kg, got 1e+300'),
+    ('initial_nodes', '/**:\n  ros__parameters:\n    solver: {initial_nodes: 100000}\n',
+     'config {path}: solver.initial_nodes must be from 3 to 2000 nodes, got 100000'),
 ]
 # name, file text: each gives mass 4 kg and max_torque 100 N m (1e2).
 ACCEPTED = [

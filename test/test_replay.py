@@ -7,7 +7,7 @@ import time
 
 from bag_samples import LATCHED, NS, sample_plans, stamp_of, VOLATILE, write_recording
 from cable_balance_planner.ros import recorder as rec
-from cable_balance_planner.ros import replay
+from cable_balance_planner.ros import replan, replay
 from cable_balance_planner.ros.bag_format import qos_to_dict
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
@@ -202,14 +202,14 @@ def test_recorded_result_reads_key_variants():
         KeyValue(key='objective', value='0.1234'),
         KeyValue(key='objective-unbalanced', value='1.5e-01'),
         KeyValue(key='counterweights', value='1.10, 2.42, 2.73 kg')])
-    got = replay.recorded_result(status)
+    got = replan.recorded_result(status)
     assert got.ok and got.mode == 'fixed' and got.values['request_id'] == '7'
     assert got.objective == 0.1234 and got.objective_resolution == pytest.approx(5e-5)
     assert got.objective_unbalanced == 0.15
     assert got.counterweights == [1.1, 2.42, 2.73]
     assert got.counterweights_resolution == pytest.approx(5e-3)
     error = DiagnosticStatus(level=DiagnosticStatus.ERROR, message='outside')
-    assert not replay.recorded_result(error).ok
+    assert not replan.recorded_result(error).ok
 
 
 def test_rebuild_metadata_command(tmp_path, plans, capsys):

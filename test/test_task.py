@@ -259,7 +259,7 @@ def frozen_path_cost(result, mc, points=4001):
 
 def test_frozen_path_bound_is_the_effort_of_the_old_motion():
     """The bound of repair(): quadratic in mc along a motion held fixed, above the optimum."""
-    from cable_balance_planner.core.planning.task import frozen_path_bound, path_hessian
+    from cable_balance_planner.core.planning.balancing import frozen_path_bound, path_hessian
     waypoints, times, _ = TASKS['random_a']
     mc0, mc1 = np.array([1.0, 1.5, 2.0]), np.array([1.4, 1.2, 2.5])
     old = plan(waypoints[0], waypoints[1], times[0], mode='fixed', counterweights=mc0,
@@ -277,8 +277,9 @@ def test_frozen_path_bound_is_the_effort_of_the_old_motion():
 def test_repair_replaces_a_worse_extremal():
     """A long move whose fixed-mode solve can land on a costlier extremal (J ~ 4.24)."""
     from cable_balance_planner.core.indirect.bvp import SolverOptions
-    from cable_balance_planner.core.planning.task import (frozen_path_bound, Move, MoveSolver,
-                                                          path_hessian, repair)
+    from cable_balance_planner.core.planning.balancing import (frozen_path_bound,
+                                                               path_hessian, repair)
+    from cable_balance_planner.core.planning.moves import Move, MoveSolver
     move = Move((0.26466597296382965, 0.082799301605607, 0.9783815143598537),
                 (-0.14469789757110196, -0.3651296168272766, 1.3555765569912557),
                 1.5369431032047072)

@@ -193,6 +193,32 @@ def read_mcap(path):
     return out
 
 
+def check_own_folder(path):
+    """
+    Refuse to write next to an MCAP file that is not in a bag directory of its own.
+
+    A bag directory holds ``metadata.yaml`` or is named after its MCAP file
+    (``name/name_0.mcap``, as rosbag2 writes it); `rebuild_metadata` and `repair_bag`
+    write into it. A bare MCAP file elsewhere (``/tmp/x.mcap``) has no such folder.
+
+    Raises
+    ------
+    BagError
+        Naming the file; nothing is written.
+
+    """
+    resolve_bag(path)           # a bag or an MCAP file at all, first
+    if not os.path.isfile(path):
+        return
+    folder = os.path.dirname(os.path.abspath(path))
+    stem = os.path.splitext(os.path.basename(path))[0]
+    if not (os.path.isfile(os.path.join(folder, METADATA_FILE))
+            or stem.rsplit('_', 1)[0] == os.path.basename(folder)):
+        raise BagError(f'{path} is an MCAP file outside a bag directory (no {METADATA_FILE} '
+                       'beside it, its folder not named after it): give its bag directory; '
+                       'nothing written')
+
+
 def rebuild_metadata(bag, write=True):
     """
     Rebuild ``metadata.yaml`` of a bag from its MCAP file alone (e.g. after a crash).
@@ -210,6 +236,8 @@ def rebuild_metadata(bag, write=True):
         The BagMetadata.
 
     """
+    if write:
+        check_own_folder(bag)
     bag_path, mcap_path, _, metadata = _read_bag(bag)
     if write:
         write_metadata_file(bag_path, metadata)
@@ -240,6 +268,7 @@ def repair_bag(bag):
         The BagMetadata.
 
     """
+    check_own_folder(bag)
     bag_path, mcap_path, contents, metadata = _read_bag(bag)
     if not contents.complete:
         tmp = mcap_path + '.repair'

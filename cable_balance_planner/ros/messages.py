@@ -57,6 +57,12 @@ LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
 
 
 # Control characters (C0, DEL, C1) and the Unicode line and paragraph separators.
+# Longest frame_id a request may carry (characters); a longer one is a bad request.
+MAX_FRAME_ID = 256
+# Most characters of a request's field that a message quotes (`quote`), and of a status
+# message as a whole (`bounded`).
+QUOTE_LIMIT = 200
+MAX_MESSAGE = 4000
 _CONTROL = re.compile('[\x00-\x1f\x7f-\x9f\u2028\u2029]')
 _ESCAPES = {'\n': '\\n', '\r': '\\r', '\t': '\\t'}
 
@@ -76,6 +82,25 @@ def escape(text):
         return _ESCAPES.get(char) or (f'\\x{code:02x}' if code < 0x100 else f'\\u{code:04x}')
 
     return _CONTROL.sub(replace, str(text))
+
+
+def quote(text, limit=QUOTE_LIMIT):
+    """
+    Return `text` escaped (`escape`) and cut to `limit` characters for a message.
+
+    A longer text keeps its first `limit` characters, followed by ``...`` and its length.
+    """
+    text = str(text)
+    if len(text) > limit:
+        return f'{escape(text[:limit])}... ({len(text)} characters)'
+    return escape(text)
+
+
+def bounded(message, limit=MAX_MESSAGE):
+    """Return a status message cut to `limit` characters (with ``...`` and the cut size)."""
+    if len(message) <= limit:
+        return message
+    return f'{message[:limit]}... ({len(message) - limit} more characters)'
 
 
 def joint_names(prefix, n):
@@ -396,9 +421,13 @@ def plan_markers(header, result, trajectory):
 
 def check_frame(frame_id, expected, what):
     """Raise ValueError unless `frame_id` is empty (the configured frame) or `expected`."""
+    if len(frame_id) > MAX_FRAME_ID:
+        raise ValueError(f'{what} frame_id is {len(frame_id)} characters long, more than '
+                         f'{MAX_FRAME_ID}')
     if frame_id and frame_id != expected:
-        raise ValueError(f"{what} is in frame '{frame_id}', but the planner works in "
-                         f"'{expected}' (parameter frame_id; an empty frame_id means it)")
+        raise ValueError(f"{what} is in frame '{quote(frame_id)}', but the planner works in "
+                         f"'{quote(expected)}' (parameter frame_id; an empty frame_id means "
+                         'it)')
 
 
 def _position(vector, what):

@@ -73,6 +73,7 @@ from .params import check_command_line, current_values, declare_parameters, Para
 from .recording import open_recorder, RecordingHook, RecordingThread
 from ..core.planning.config import NODE_NAME
 from ..core.planning.pipeline import compare_unbalanced, plan
+from ..core.planning.warmup import prepare_solvers, solver_kind
 
 # Plan outputs: latched, so that a subscriber that joins after a plan still gets it.
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -108,6 +109,8 @@ RECORDING_DRAIN = 10.0
 ACK_WAIT = 2.0
 # Seconds between two looks of the spin loop at the stop event (SIGINT, SIGTERM).
 SPIN_PERIOD = 0.1
+# Put on the worker's queue after a parameter change while the warm-up has failed.
+WARM_UP = object()
 
 
 @dataclass(frozen=True)
@@ -150,6 +153,8 @@ def parse_task(topic, msg, params):
         Saying what is wrong with the message.
 
     """
+    if topic == 'plan_request':
+        task_messages.check_moves(msg, params['max_moves'])
     if topic == 'goal_pose':
         return Task((None, messages.parse_goal_pose(msg, params['frame_id'])),
                     (0.0, float(params['final_time'])))
@@ -242,6 +247,9 @@ class PlannerNode(Node):
         self._queue = queue.Queue()
         self._received = 0
         self._current = None            # the request the worker is solving
+        self._cannot_plan = None        # why the last warm-up failed (None: it did not)
+        self._prepared = set()          # solver_kind of the robots warmed up
+        self._compiling = None          # the parameters whose compile runs (None: none)
         self.abandoned = False          # shutdown left a solve running (daemon thread)
         self._worker = threading.Thread(target=self._work, name='planner', daemon=True)
         self._worker.start()
@@ -281,6 +289,12 @@ class PlannerNode(Node):
         if self._writer is not None:
             self._record_parameters(self._writer)
         self.get_logger().info(f'parameters changed: {", ".join(sorted(names))}')
+        if self._cannot_plan is not None or solver_kind(config.robot) not in self._prepared:
+            # build (compile) what the new parameters need in the worker, before any
+            # request that follows: no request's budget pays for it
+            if solver_kind(config.robot) not in self._prepared:
+                self._compiling = ', '.join(sorted(names))
+            self._queue.put(WARM_UP)
 
     def _on_request(self, name, msg):
         self._received += 1
@@ -292,6 +306,11 @@ class PlannerNode(Node):
             check_limits(request.task, params)
         except ValueError as error:
             self._answer(request, 'ERROR', f'bad request: {error}')
+            return
+        if self._compiling is not None:
+            self._answer(request, 'ERROR', 'not planned: compiling the planner for the new '
+                         f'parameters ({self._compiling}); send it again once the node logs '
+                         "'ready'")
             return
         limit = params['queue_size']
         if self._queue.qsize() >= limit:
@@ -308,6 +327,9 @@ class PlannerNode(Node):
             request = self._queue.get()
             if request is None:
                 return
+            if request is WARM_UP:
+                self._warm_up()
+                continue
             self._current = request
             try:
                 self._serve(request)
@@ -318,8 +340,10 @@ class PlannerNode(Node):
     def _internal_error(self, request, error):
         self.get_logger().error(f'request {request.request_id}: internal error:\n'
                                 f'{traceback.format_exc()}')
+        note = '' if self._cannot_plan is None else \
+            f' (the node cannot plan with its current parameters: {self._cannot_plan})'
         try:
-            self._answer(request, 'ERROR', f'internal error: {error!r}')
+            self._answer(request, 'ERROR', f'internal error: {error!r}{note}')
         except Exception:  # nothing more to do for this request; the next one is served
             pass
 
@@ -328,9 +352,21 @@ class PlannerNode(Node):
         config = self._config
         start = np.array(config.params['start_position'], dtype=float)
         try:        # with the default solver options: they only load the model
-            plan(start, start + [0.01, 0.0, -0.01], 1.0, robot=config.robot, compare=False)
+            prepare_solvers(config.robot, coarse=False)
+            result = plan(start, start + [0.01, 0.0, -0.01], 1.0, robot=config.robot,
+                          compare=False)
+            if result.status == 'numerical_error':
+                raise ArithmeticError(result.message)
         except ValueError:
             pass
+        except Exception as error:  # the worker goes on; requests are told why
+            self._cannot_plan = f'the warm-up failed: {error!r}'
+            self._compiling = None
+            self.get_logger().error(f'not ready: the warm-up failed, requests will be '
+                                    f'answered with the error:\n{traceback.format_exc()}')
+            return
+        self._prepared.add(solver_kind(config.robot))
+        self._cannot_plan = self._compiling = None
         self.get_logger().info('ready')
         self._ready.publish(Bool(data=True))
 
@@ -435,7 +471,7 @@ class PlannerNode(Node):
         values = {'request_id': request.request_id, 'request_topic': request.topic,
                   **(values or {})}
         build = functools.partial(self._build_status, request, level,
-                                  messages.escape(message), values, header)
+                                  messages.bounded(messages.escape(message)), values, header)
         publish = functools.partial(self._publish, 'plan_status', record=False)
         if self._writer is None:
             publish(build([])[1])
@@ -510,15 +546,17 @@ class PlannerNode(Node):
                 request = self._queue.get_nowait()
             except queue.Empty:
                 break
-            if request is not None:
+            if request is not None and request is not WARM_UP:
                 self._answer(request, 'ERROR', 'not planned: the node shut down')
         self._queue.put(None)
+        waited = time.monotonic()
         _wait(functools.partial(_join, self._worker), grace, hurry)
+        waited = time.monotonic() - waited      # less than grace after a second signal
         current = self._current
         self.abandoned = self._worker.is_alive()
         if self._worker.is_alive() and current is not None and self._answer(
                 current, 'ERROR', f'not finished: the node shut down while solving it '
-                f'(waited {grace:g} s)'):
+                f'(waited {waited:.1f} s)'):
             self.get_logger().warning(f'request {current.request_id}: abandoned at shutdown')
         ok = True
         if self._writer is not None:

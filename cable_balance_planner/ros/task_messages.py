@@ -28,6 +28,22 @@ def is_task_request(msg):
     return len(msg.points) > 2
 
 
+def check_moves(msg, max_moves):
+    """
+    Refuse a ~/plan_request of more than `max_moves` moves (before its points are read).
+
+    Raises
+    ------
+    ValueError
+        Naming the number of points and the parameter ``max_moves``.
+
+    """
+    moves = len(msg.points) - 1
+    if moves > max_moves:
+        raise ValueError(f'plan_request has {len(msg.points)} points ({moves} moves), more '
+                         f'than max_moves {max_moves} (parameter max_moves)')
+
+
 def parse_task_request(msg, frame_id):
     """
     Return (waypoints, times) of a task request.

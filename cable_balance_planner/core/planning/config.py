@@ -126,7 +126,50 @@ TASK_PARAMETERS = {
     'state_timeout': (0.5, 'a measured state older than this is refused (ERROR), s'),
     'replan_margin': (0.1, 'a goal received while a trajectory executes is planned from its '
                            'state this far ahead and stamped so, s'),
+    'max_moves': (100, 'largest number of moves of one task request (points - 1); more get '
+                       'an ERROR'),
 }
+# Physically meaningful ranges of the numeric parameters: name -> (low, high, unit, what
+# may stand beyond them). Closed bounds; a value outside is refused naming the parameter
+# and its range (`check_ranges`). An infinite limit (``.inf``/``-.inf``: none) is allowed
+# where `beyond` says so. They keep every number of a plan far from overflow: forces stay
+# below ~1e9 N, times below an hour.
+RANGES = {
+    'robot.side_length': (0.01, 1000.0, 'm', None),
+    'robot.anchor_height': (-1000.0, 1000.0, 'm', None),
+    'robot.anchors': (-1000.0, 1000.0, 'm', None),          # each coordinate
+    'robot.mass': (0.001, 10000.0, 'kg', None),
+    'robot.pulley_radius': (0.001, 10.0, 'm', None),
+    'robot.pulley_inertia': (0.0, 1000.0, 'kg m^2', None),
+    'robot.damping': (0.0, 10000.0, 'N m s', None),
+    'robot.gravity': (0.1, 100.0, 'm/s^2', None),
+    'robot.counterweight_max': (0.0, 1e5, 'kg', '.inf'),
+    'robot.min_tension': (-1e7, 1e7, 'N', '-.inf'),
+    'robot.max_tension': (0.0, 1e7, 'N', '.inf'),
+    'robot.max_torque': (0.0, 1e6, 'N m', '.inf'),
+    'robot.min_height': (-1000.0, 1000.0, 'm', '-.inf'),
+    'solver.tol': (1e-10, 1.0, '', None),
+    'solver.bc_tol': (1e-14, 1.0, '', None),
+    'solver.max_nodes': (10, 50_000, 'nodes', None),
+    'solver.initial_nodes': (3, 2000, 'nodes', None),
+    'solver.time_budget': (0.001, 600.0, 's', None),
+    'solver.kkt_tol': (1e-12, 1e3, '(N m)^2 s / kg', None),
+    'solver.max_active_set_iterations': (1, 100, 'solves', None),
+    'final_time': (0.001, 3600.0, 's', None),
+    'sample_rate': (0.001, 10000.0, 'Hz', None),
+    'max_final_time': (0.001, 3600.0, 's', None),
+    'max_samples': (2, 1_000_000, 'points', None),
+    'queue_size': (1, 10_000, 'requests', None),
+    'max_moves': (1, 10_000, 'moves', None),
+}
+# Most cables of a robot (the compiled exact law's CBP_PDAS_MAX_CABLES, indirect/pdas.c).
+MAX_CABLES = 16
+# Most points of one sampled trajectory, in any program (the range of max_samples).
+MAX_SAMPLES = RANGES['max_samples'][1]
+# Heaviest counterweight of any program, kg (the range of robot.counterweight_max).
+MAX_COUNTERWEIGHT = RANGES['robot.counterweight_max'][1]
+# Longest motion of a move or a task that any program plans (the range of final_time), s.
+MAX_MOTION_TIME = RANGES['final_time'][1]
 ALL_PARAMETERS = {**{k: v[1:] for k, v in ROBOT_PARAMETERS.items()},
                   **{k: v[1:] for k, v in SOLVER_PARAMETERS.items()}, **TASK_PARAMETERS}
 
@@ -157,7 +200,8 @@ def robot_from_params(params):
     values = {k: params.get(k, d) for k, (_, d, _) in ROBOT_PARAMETERS.items()}
     anchors = values['robot.anchors']
     if anchors is None or len(anchors) == 0:
-        a, h = (_number(values, k) for k in ('robot.side_length', 'robot.anchor_height'))
+        a, h = (check_range(k, _number(values, k))
+                for k in ('robot.side_length', 'robot.anchor_height'))
         if a <= 0.0:
             raise ValueError(f'robot.side_length must be > 0, got {a:g}')
         anchors = triangle_anchors(a, h)
@@ -169,10 +213,19 @@ def robot_from_params(params):
         if anchors.ndim != 1 or anchors.size % 3 or anchors.size < 9:
             raise ValueError('robot.anchors must hold 3 n numbers (x, y, z of each anchor, '
                              f'n >= 3), got {anchors.size}')
+        if anchors.size > 3 * MAX_CABLES:
+            raise ValueError(f'robot.anchors must hold at most {MAX_CABLES} anchors (3 '
+                             f'{MAX_CABLES} numbers), got {anchors.size // 3}')
+        for value in anchors:
+            check_range('robot.anchors', float(value))
         anchors = anchors.reshape(-1, 3)
     per_cable = ('max_torque', 'max_speed')
     fields = {field: (_numbers(values, k) if field in per_cable else _number(values, k))
               for k, (field, _, _) in ROBOT_PARAMETERS.items() if field}
+    for key, (field, _, _) in ROBOT_PARAMETERS.items():
+        if field:
+            for value in np.atleast_1d(fields[field]):
+                check_range(key, float(value))
     try:
         return RobotParameters(anchors=anchors, **fields)
     except ValueError as error:
@@ -185,6 +238,8 @@ def options_from_params(params):
     for key, (field, default, _) in SOLVER_PARAMETERS.items():
         value = params.get(key, default)
         fields[field] = value if isinstance(default, int) else _number({key: value}, key)
+        if not isinstance(value, bool) and isinstance(value, (int, float)):
+            check_range(key, value)
     try:
         return SolverOptions(**fields)
     except ValueError as error:
@@ -198,6 +253,27 @@ def config_from_params(params):
         raise ValueError(unknown_parameters(unknown))
     task = {k: params.get(k, d) for k, (d, _) in TASK_PARAMETERS.items()}
     return PlannerConfig(robot_from_params(params), options_from_params(params), task)
+
+
+def check_range(name, value):
+    """
+    Return `value` if it lies in the range of parameter `name` (`RANGES`).
+
+    Raises
+    ------
+    ValueError
+        ``robot.mass must be from 0.001 to 10000 kg, got 1e+300``; NaN is refused too.
+
+    """
+    low, high, unit, beyond = RANGES[name]
+    if beyond is not None and value == float(beyond.replace('.', '')):
+        return value
+    if not (low <= value <= high):      # NaN fails too
+        unit = f' {unit}' if unit else ''
+        extra = f' (or {beyond}: none)' if beyond else ''
+        raise ValueError(f'{name} must be from {low:g} to {high:g}{unit}{extra}, got '
+                         f'{value:g}')
+    return value
 
 
 def unknown_parameters(names):
@@ -324,12 +400,19 @@ def check_task(config):
     mc = _plain(p['counterweights'])
     if mc:
         n = robot.n_cables
-        if len(mc) != n or not all(_finite(m) and m >= 0.0 for m in mc):
-            raise ValueError(f'counterweights must be empty or {n} values >= 0 kg (one per '
-                             f'cable), got {mc}')
+        if len(mc) != n or not all(_finite(m) and 0.0 <= m <= MAX_COUNTERWEIGHT
+                                   for m in mc):
+            raise ValueError(f'counterweights must be empty or {n} values from 0 to '
+                             f'{MAX_COUNTERWEIGHT:g} kg (one per cable), got {mc}')
     for name in ('final_time', 'sample_rate'):
         if not _finite(p[name]) or p[name] <= 0.0:
             raise ValueError(f'{name} must be finite and > 0, got {p[name]!r}')
+    for name in ('final_time', 'sample_rate', 'max_final_time', 'max_samples', 'queue_size',
+                 'max_moves'):
+        value = p[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f'{name} must be a number, got {value!r}')
+        check_range(name, value)
     robot.check_position(_plain(p['start_position']), 'start_position')
     if not isinstance(p['frame_id'], str) or not p['frame_id']:
         raise ValueError('frame_id must be a non-empty frame name')
@@ -339,9 +422,10 @@ def check_task(config):
     if p['stamp_policy'] not in STAMP_POLICIES:
         raise ValueError(f"stamp_policy must be one of {', '.join(STAMP_POLICIES)}, got "
                          f"{p['stamp_policy']!r}")
-    size = p['queue_size']
-    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
-        raise ValueError(f'queue_size must be an integer >= 1, got {size!r}')
+    for name in ('queue_size', 'max_moves', 'max_samples'):
+        size = p[name]
+        if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+            raise ValueError(f'{name} must be an integer >= 1, got {size!r}')
     check_closed_loop(p)
 
 

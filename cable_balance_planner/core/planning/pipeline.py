@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from . import stages
+from .failures import numerical_failure
 from .outcome import failure
 from .problem import Budget, build_problem, check_request, make_options
 from ..indirect.bvp import budget_message
@@ -74,7 +75,10 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     problem = build_problem(robot, ends, final_time, mode, mc, options)
     # the budget starts once the compiled model is loaded (its one-time build excluded)
     budget = Budget.of(options.time_budget)
-    result = solve_plan(problem, budget)
+    try:
+        result = solve_plan(problem, budget)
+    except (ArithmeticError, np.linalg.LinAlgError) as error:
+        result = numerical_failure(robot, ends.start, ends.goal, final_time, mode, mc, error)
     if result.status == 'approximate':
         certify(result, problem, budget)
     elif compare and result.success:

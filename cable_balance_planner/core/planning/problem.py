@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from .config import MAX_COUNTERWEIGHT, MAX_MOTION_TIME
 from ..indirect.bvp import SolverOptions
 from ..indirect.limit_library import load_law
 from ..indirect.limits import ConstrainedSystem
@@ -259,6 +260,9 @@ def check_request(robot, start, goal, final_time, mode, counterweights, start_ve
         raise ValueError(f'final_time must be a number of seconds, got {final_time!r}') from None
     if not math.isfinite(final_time) or final_time <= 0.0:
         raise ValueError(f'final_time must be finite and > 0 s, got {final_time:g}')
+    if final_time > MAX_MOTION_TIME:
+        raise ValueError(f'final_time must be at most {MAX_MOTION_TIME:g} s, got '
+                         f'{final_time:g}')
     n = robot.n_cables
     if mode == 'balanced':
         if counterweights is not None:
@@ -276,6 +280,9 @@ def check_request(robot, start, goal, final_time, mode, counterweights, start_ve
                          f'got shape {mc.shape}')
     if not np.all(np.isfinite(mc)) or np.any(mc < 0.0):
         raise ValueError(f'counterweights must be finite and >= 0 kg, got {mc.tolist()}')
+    if np.any(mc > MAX_COUNTERWEIGHT):
+        raise ValueError(f'counterweights must be at most {MAX_COUNTERWEIGHT:g} kg, got '
+                         f'{mc.tolist()}')
     return ends, final_time, mc
 
 
