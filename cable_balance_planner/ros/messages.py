@@ -504,3 +504,16 @@ def parse_plan_request(msg, frame_id):
     start = _position(msg.points[0].transforms[0].translation, 'plan_request start')
     goal = _position(msg.points[1].transforms[0].translation, 'plan_request goal')
     return start, goal, tf
+
+
+def describe_plan(result):
+    """Return a one-line summary of a successful plan."""
+    fmt = format_value
+    text = (f'planned {fmt(result.start)} -> {fmt(result.goal)} m in {result.final_time:g} s '
+            f'({result.mode}): J = {result.objective:.4g} (N m)^2 s')
+    if result.objective_unbalanced is not None:
+        text += (f', unbalanced {result.objective_unbalanced:.4g}, reduction '
+                 f'{reduction_percent(result):.1f} %')
+    masses = ', '.join(f'{m:.4g}' for m in result.counterweights)
+    return text + f'; counterweights [{masses}] kg; min tension ' \
+        f'{float(np.min(result.min_tension)):.4g} N'

@@ -68,6 +68,7 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from . import measured_state, messages, replanning, task_messages
+from .node_log import LogBridge
 from .node_main import PROG
 from .params import check_command_line, current_values, declare_parameters, ParameterGuard
 from .recording import open_recorder, RecordingHook, RecordingThread
@@ -109,8 +110,7 @@ RECORDING_DRAIN = 10.0
 ACK_WAIT = 2.0
 # Seconds between two looks of the spin loop at the stop event (SIGINT, SIGTERM).
 SPIN_PERIOD = 0.1
-# Put on the worker's queue after a parameter change while the warm-up has failed.
-WARM_UP = object()
+WARM_UP = object()      # on the worker's queue: warm up for the current parameters
 
 
 @dataclass(frozen=True)
@@ -188,23 +188,6 @@ def check_limits(task, params):
                          '(parameter max_samples)')
 
 
-class _LogBridge(logging.Handler):
-    """Forward the core's ``logging`` records (model compilation) to the node's log."""
-
-    def __init__(self, logger):
-        super().__init__(logging.INFO)
-        self._logger = logger
-
-    def emit(self, record):
-        text = messages.escape(record.getMessage())
-        if record.levelno >= logging.ERROR:
-            self._logger.error(text)
-        elif record.levelno >= logging.WARNING:
-            self._logger.warning(text)
-        else:
-            self._logger.info(text)
-
-
 class PlannerNode(Node):
     """Serve plan requests with a worker thread; publish latched plan outputs."""
 
@@ -237,7 +220,7 @@ class PlannerNode(Node):
             kind, f'~/{name}', functools.partial(self._on_request, name), REQUEST_QOS)
             for name, kind in INPUTS.items()}
         self._joint_states = measured_state.subscribe(self, self._measured.topic, self._measured)
-        self._bridge = _LogBridge(self.get_logger())
+        self._bridge = LogBridge(self.get_logger())
         logging.getLogger('cable_balance_planner').addHandler(self._bridge)
         logging.getLogger('cable_balance_planner').setLevel(logging.INFO)
         self._recording, self._writer = self._open_recording(recorder_factory)
@@ -290,8 +273,7 @@ class PlannerNode(Node):
             self._record_parameters(self._writer)
         self.get_logger().info(f'parameters changed: {", ".join(sorted(names))}')
         if self._cannot_plan is not None or solver_kind(config.robot) not in self._prepared:
-            # build (compile) what the new parameters need in the worker, before any
-            # request that follows: no request's budget pays for it
+            # compile what they need in the worker, before the requests that follow
             if solver_kind(config.robot) not in self._prepared:
                 self._compiling = ', '.join(sorted(names))
             self._queue.put(WARM_UP)
@@ -422,7 +404,7 @@ class PlannerNode(Node):
         values.update(compare_time_ms=compare_ms, samples=trajectory.t.size,
                       start_source=start.source, start_velocity=start.velocity)
         self._answer(request, 'WARN' if slack or not result.success else 'OK',
-                     '; '.join([_describe(result)] + notes), values, header)
+                     '; '.join([messages.describe_plan(result)] + notes), values, header)
 
     def _missed_splice(self, request, start, values):
         """Answer a plan in motion not ready by its splice time (ERROR); return if it was."""
@@ -584,19 +566,6 @@ def _wait(join, timeout, hurry=None):
         if hurry is not None and hurry.is_set():
             break
     return join(0.0)
-
-
-def _describe(result):
-    """Return a one-line summary of a successful plan."""
-    fmt = messages.format_value
-    text = (f'planned {fmt(result.start)} -> {fmt(result.goal)} m in {result.final_time:g} s '
-            f'({result.mode}): J = {result.objective:.4g} (N m)^2 s')
-    if result.objective_unbalanced is not None:
-        text += (f', unbalanced {result.objective_unbalanced:.4g}, reduction '
-                 f'{messages.reduction_percent(result):.1f} %')
-    masses = ', '.join(f'{m:.4g}' for m in result.counterweights)
-    return text + f'; counterweights [{masses}] kg; min tension ' \
-        f'{float(np.min(result.min_tension)):.4g} N'
 
 
 def main(args=None):
