@@ -155,6 +155,7 @@ RANGES = {
     'solver.time_budget': (0.001, 600.0, 's', None),
     'solver.kkt_tol': (1e-12, 1e3, '(N m)^2 s / kg', None),
     'solver.max_active_set_iterations': (1, 100, 'solves', None),
+    'solver.balance_tolerance': (0.0, 1.0, '', None),
     'final_time': (0.001, 3600.0, 's', None),
     'sample_rate': (0.001, 10000.0, 'Hz', None),
     'max_final_time': (0.001, 3600.0, 's', None),
