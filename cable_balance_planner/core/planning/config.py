@@ -129,11 +129,10 @@ TASK_PARAMETERS = {
     'max_moves': (100, 'largest number of moves of one task request (points - 1); more get '
                        'an ERROR'),
 }
-# Physically meaningful ranges of the numeric parameters: name -> (low, high, unit, what
-# may stand beyond them). Closed bounds; a value outside is refused naming the parameter
-# and its range (`check_ranges`). An infinite limit (``.inf``/``-.inf``: none) is allowed
-# where `beyond` says so. They keep every number of a plan far from overflow: forces stay
-# below ~1e9 N, times below an hour.
+# Physically meaningful ranges of the numeric parameters: name -> (low, high, unit, the
+# infinity allowed beyond them: .inf/-.inf, none). Closed bounds; a value outside is
+# refused naming the parameter and its range (`check_range`). They keep every number of a
+# plan far from overflow: forces below ~1e9 N, times below an hour.
 RANGES = {
     'robot.side_length': (0.01, 1000.0, 'm', None),
     'robot.anchor_height': (-1000.0, 1000.0, 'm', None),
