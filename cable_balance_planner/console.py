@@ -33,11 +33,19 @@ def run(main):
         _silence_stdout()
     except KeyboardInterrupt:
         code = INTERRUPT_EXIT
+    except Exception:  # noqa: B902 - after Ctrl-C, what a C extension made of it
+        if not _INTERRUPTED.is_set():   # (CasADi's call turns it into a TypeError)
+            raise
+        code = INTERRUPT_EXIT
     sys.exit(code)
+
+
+_INTERRUPTED = threading.Event()
 
 
 def _on_interrupt(signum, frame):
     """SIGINT: arm the hard exit, then interrupt the program."""
+    _INTERRUPTED.set()
     timer = threading.Timer(INTERRUPT_GRACE, _exit_now)
     timer.daemon = True
     timer.start()
