@@ -15,7 +15,7 @@ import time
 from cable_balance_planner.core.planning.pipeline import plan
 import numpy as np
 from planner_client import check_installed_copy, goal_pose, NodeProcess, plan_request
-from planner_client import PLAN_OUTPUTS, PlannerClient, rclpy_context, READY_TIMEOUT
+from planner_client import PLAN_OUTPUTS, PlannerClient, rclpy_context
 import pytest
 
 START, GOAL, TF = (0.5, -0.3, 1.1), (-0.1, 0.45, 0.3), 1.0     # paper Path 1
