@@ -52,7 +52,7 @@ def test_mass_1e300_at_start_is_refused_in_one_line():
     process = NodeProcess('-p', 'robot.mass:=1e300', '-p', 'record:=false',
                           '-r', '__ns:=/zombie')
     assert process.process.wait(60) == 2
-    assert process.output() == ('cable_balance_planner: error: invalid parameters: '
+    assert process.output() == ('cable-balance-planner: error: invalid parameters: '
                                 'robot.mass must be from 0.001 to 10000 kg, got 1e+300\n')
 
 
