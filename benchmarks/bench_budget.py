@@ -10,7 +10,7 @@ Over the robustness benchmark's seeded tasks (`bench_robustness.tasks`: the pape
 four-cable and a six-cable robot, tf log-uniform from 0.2 s to 30 s, the default limits),
 every task is planned in each mode with ``time_budget`` = `--budget`, once with the default
 solver options and once with ``solver.initial_nodes`` and ``solver.max_nodes`` at the
-largest values the parameters file allows (`config.RANGES`). The bound is budget x 1.2 +
+largest values the parameters file allows (`ranges.RANGES`). The bound is budget x 1.2 +
 0.1 s (the budget starts once the compiled model is loaded: each robot is warmed up first,
 so no compile falls inside a call). It prints, per set and option, the worst wall time,
 its ratio to the bound, and every call over the bound; the exit code is 1 if any call was.
@@ -22,7 +22,7 @@ import sys
 import time
 
 from cable_balance_planner import plan, RobotParameters
-from cable_balance_planner.core.planning.config import RANGES
+from cable_balance_planner.core.planning.ranges import RANGES
 from cable_balance_planner.core.planning.warmup import prepare_solvers
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))

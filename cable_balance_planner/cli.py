@@ -12,7 +12,8 @@ import time
 
 from .console import run
 from .core import fastest_time, plan
-from .core.planning.config import config_from_params, load_config, MAX_SAMPLES
+from .core.planning.config import config_from_params, load_config
+from .core.planning.ranges import MAX_SAMPLES
 from .core.report import format_table, limits_of, to_json_dict
 from .plots import plan_name, require_matplotlib, write_figures
 

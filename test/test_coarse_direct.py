@@ -12,7 +12,7 @@ import math
 import re
 
 from cable_balance_planner import plan, RobotParameters
-from cable_balance_planner.core.direct import direct
+from cable_balance_planner.core.direct import transcription
 from cable_balance_planner.core.direct.direct import (fastest_coarse_time, solve_coarse,
                                                       solve_coarse_multistart)
 from cable_balance_planner.core.model.robot import paper_robot
@@ -280,12 +280,12 @@ def test_bad_arguments_raise_one_line_errors():
 
 def test_the_nlp_is_built_once_per_structure():
     coarse('path1', 'fixed')
-    before = direct._problem.cache_info()
+    before = transcription.build_nlp.cache_info()
     robot = replace(FREE, mass=4.0, pulley_radius=0.04)
     start, goal = PAPER_PATHS['path2'][:2]
     result = solve_coarse(robot, start, goal, 1.5, mc_fixed=np.ones(3))
     assert result.success
-    after = direct._problem.cache_info()
+    after = transcription.build_nlp.cache_info()
     assert after.misses == before.misses and after.hits > before.hits
 
 
@@ -299,11 +299,11 @@ def test_the_time_limit_stops_the_solve():
 
 def test_prepare_builds_what_a_solve_with_limits_needs():
     # a mesh no other test uses: every solver the solve needs must come from prepare
-    direct.prepare(3, 23)
-    before = direct._build_solver.cache_info()
+    transcription.prepare(3, 23)
+    before = transcription.build_solver.cache_info()
     result = solve_coarse(paper_robot(), *DROP, intervals=23)  # limits, least violation
     assert result.status == 'infeasible'
-    after = direct._build_solver.cache_info()
+    after = transcription.build_solver.cache_info()
     assert after.misses == before.misses and after.hits > before.hits
 
 

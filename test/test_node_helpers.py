@@ -14,7 +14,7 @@ from cable_balance_planner.core.planning.config import ALL_PARAMETERS, load_conf
 from cable_balance_planner.ros import bag_format
 from cable_balance_planner.ros import recorder as rec
 from cable_balance_planner.ros.messages import escape
-from cable_balance_planner.ros.node import check_limits, parse_task, Task
+from cable_balance_planner.ros.requests import check_limits, parse_task, Task
 from mcap.reader import make_reader
 from mcap.writer import IndexType, Writer
 from planner_client import goal_pose as goal_pose_msg, plan_request

@@ -13,9 +13,9 @@ from cable_balance_planner.core.model.kinematics import angles_and_jacobian
 from cable_balance_planner.core.model.robot import paper_robot
 from cable_balance_planner.ros import messages
 from cable_balance_planner.ros.measured_state import MeasuredState, pulley_state, uses_measured
-from cable_balance_planner.ros.node import parse_task
 from cable_balance_planner.ros.replanning import goal_start, plan_arguments, PublishedPlan
 from cable_balance_planner.ros.replanning import request_start_velocity, splice_point, Start
+from cable_balance_planner.ros.requests import parse_task
 from geometry_msgs.msg import Twist, Vector3
 import numpy as np
 from planner_client import plan_request

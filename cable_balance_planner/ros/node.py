@@ -39,7 +39,6 @@ ERROR status and abandoned; the recording is drained and closed. A failed close 
 exit code 1.
 """
 
-from dataclasses import dataclass, field
 import functools
 import logging
 import os
@@ -72,6 +71,7 @@ from .node_log import LogBridge
 from .node_main import PROG
 from .params import check_command_line, current_values, declare_parameters, ParameterGuard
 from .recording import open_recorder, RecordingHook, RecordingThread
+from .requests import check_limits, parse_task, Request
 from ..core.planning.config import NODE_NAME
 from ..core.planning.pipeline import compare_unbalanced, plan
 from ..core.planning.warmup import prepare_solvers, solver_kind
@@ -111,81 +111,6 @@ ACK_WAIT = 2.0
 # Seconds between two looks of the spin loop at the stop event (SIGINT, SIGTERM).
 SPIN_PERIOD = 0.1
 WARM_UP = object()      # on the worker's queue: warm up for the current parameters
-
-
-@dataclass(frozen=True)
-class Task:
-    """
-    What a request asks for: waypoints and their times from the start.
-
-    ``waypoints[0]`` is None for a goal_pose request: the end of the last plan. Two points
-    for one move, K + 1 for a task of K moves (a ~/plan_request of K + 1 > 2 points).
-    """
-
-    waypoints: tuple
-    times: tuple
-    start_velocity: tuple = (0.0, 0.0, 0.0)
-
-    @property
-    def duration(self):
-        """Return the motion time of the whole task, s."""
-        return self.times[-1] - self.times[0]
-
-
-@dataclass
-class Request:
-    """A received request: its number, input topic name, message and parsed task."""
-
-    request_id: int
-    topic: str
-    msg: object
-    task: Task = None
-    answered: bool = field(default=False, repr=False)
-
-
-def parse_task(topic, msg, params):
-    """
-    Return the Task of a request message.
-
-    Raises
-    ------
-    ValueError
-        Saying what is wrong with the message.
-
-    """
-    if topic == 'plan_request':
-        task_messages.check_moves(msg, params['max_moves'])
-    if topic == 'goal_pose':
-        return Task((None, messages.parse_goal_pose(msg, params['frame_id'])),
-                    (0.0, float(params['final_time'])))
-    if task_messages.is_task_request(msg):          # K + 1 > 2 points: a task of K moves
-        waypoints, times = task_messages.parse_task_request(msg, params['frame_id'])
-        replanning.request_start_velocity(msg, task=True)
-        return Task(tuple(waypoints), tuple(np.concatenate([[0.0], np.cumsum(times)])))
-    start, goal, final_time = messages.parse_plan_request(msg, params['frame_id'])
-    return Task((start, goal), (0.0, final_time),
-                tuple(replanning.request_start_velocity(msg)))
-
-
-def check_limits(task, params):
-    """
-    Refuse a task beyond ``max_final_time`` or ``max_samples`` (before any work on it).
-
-    Raises
-    ------
-    ValueError
-        Naming the limit, its parameter and the request's value.
-
-    """
-    tf, rate = task.duration, params['sample_rate']
-    if tf > params['max_final_time']:
-        raise ValueError(f'final time {tf:.10g} s exceeds max_final_time '
-                         f"{params['max_final_time']:g} s (parameter max_final_time)")
-    samples = max(2.0, round(tf * rate) + 1.0)
-    if samples > params['max_samples']:
-        raise ValueError(f'{samples:.0f} trajectory points (final time {tf:g} s x sample_rate '
-                         f"{rate:g} Hz) exceed max_samples {params['max_samples']} "
-                         '(parameter max_samples)')
 
 
 class PlannerNode(Node):

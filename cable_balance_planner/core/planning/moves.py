@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from .config import MAX_MOTION_TIME
 from .pipeline import plan
+from .ranges import MAX_MOTION_TIME
 from ..indirect.pmp import CanonicalSystem
 from ..result import PlanResult
 

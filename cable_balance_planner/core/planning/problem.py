@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from .config import MAX_COUNTERWEIGHT, MAX_MOTION_TIME
+from .ranges import MAX_COUNTERWEIGHT, MAX_MOTION_TIME
 from ..indirect.bvp import SolverOptions
 from ..indirect.limit_library import load_law
 from ..indirect.limits import ConstrainedSystem

@@ -25,7 +25,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from .outcome import at_floor, dense_check, objective_floor, result_of, with_check
-from ..direct.direct import mass_starts, prepare, solve_coarse, solve_coarse_multistart
+from ..direct.direct import mass_starts, solve_coarse, solve_coarse_multistart
+from ..direct.transcription import prepare
 from ..indirect.bvp import active_set, mass_kkt
 from ..indirect.continuation import (BARRIER_LADDER, COARSE_BARRIER_LADDER, solve_balancing,
                                      solve_with_limits)

@@ -9,7 +9,7 @@ builds them ahead; `solver_kind` tells when a change of the robot needs new ones
 """
 
 from .problem import Heuristics, load_models
-from ..direct.direct import prepare
+from ..direct.transcription import prepare
 from ..indirect.limits import limit_kinds
 
 

@@ -6,7 +6,7 @@ random moves in a region of the workspace (`RandomMoves`: a box, or the anchors'
 shrunk by a margin; a number of moves; a range of motion times). `load_workload` reads a
 YAML file, `parse_workload` its document, `check_workload` validates it against a robot
 and draws the random moves (`draw_moves`). Sizes are bounded: at most `MAX_MOVES` moves
-in all, each motion time at most `config.MAX_MOTION_TIME`.
+in all, each motion time at most `ranges.MAX_MOTION_TIME`.
 
 Workload files (YAML; doc/tasks.md)::
 
@@ -28,8 +28,8 @@ import math
 
 import numpy as np
 
-from .config import MAX_MOTION_TIME
 from .moves import check_task, Move
+from .ranges import MAX_MOTION_TIME
 from ..model.robot import _hull_2d
 
 # Rejection sampling of random points: largest number of draws per accepted point.
