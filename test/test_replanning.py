@@ -27,7 +27,7 @@ ROBOT = paper_robot()
 X_M = np.array([0.2, 0.1, 0.7])
 S = 1_000_000_000
 PARAMS = {'start_source': 'measured', 'state_timeout': 0.5, 'replan_margin': 0.1,
-          'frame_id': 'world', 'final_time': 1.0}
+          'frame_id': 'world', 'final_time': 1.0, 'max_moves': 100}
 
 
 def joint_state(X=X_M, X_dot=(0.0, 0.0, 0.0), stamp_ns=0, names=None):

@@ -16,6 +16,7 @@ _LIMIT_UNITS = {'min_tension': 'N', 'max_tension': 'N', 'max_torque': 'N m',
                 'min_height': 'm', 'max_speed': 'm/s'}
 
 
+@dataclass
 class Violation:
     """
     The worst limit violation of the least-violation motion of an infeasible request.
@@ -161,7 +162,3 @@ class FastestTime:
     solution: object = None
     iterations: int = 0
     solve_time_ms: float = 0.0
-
-
-# ---------------------------------------------------------------------------------------
-# NLP construction, once per structure

@@ -230,7 +230,3 @@ def prepare(n_cables, intervals=30, *, least_violation=True, minimum_time=False,
         cached_solver(key, float(tol))
         if not (key[2] or key[4]):
             cached_solver(key, float(tol), True)      # for a given guess and the polish
-
-
-# ---------------------------------------------------------------------------------------
-# One request
