@@ -15,7 +15,7 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ElementTree
 
-from cable_balance_planner.core.planning.design import parse_workload
+from cable_balance_planner.core.planning.workload import parse_workload
 from cable_balance_planner.core.report import fixed
 from cable_balance_planner.ros.environment import DOMAIN_RANGE, loopback_environment
 import pytest
