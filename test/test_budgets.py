@@ -12,6 +12,7 @@ import time
 from cable_balance_planner.core.indirect.bvp import SolverOptions
 from cable_balance_planner.core.model.robot import paper_robot
 from cable_balance_planner.core.planning import config as config_module
+from cable_balance_planner.core.planning import ranges
 from cable_balance_planner.core.planning import pipeline
 from cable_balance_planner.core.planning.config import config_from_params
 from cable_balance_planner.core.planning.moves import Move, MoveSolver
@@ -49,10 +50,10 @@ def test_a_final_time_beyond_an_hour_is_refused(final_time, match):
 def test_every_numeric_parameter_has_a_range_that_names_it():
     numeric = [name for name, (default, _) in config_module.ALL_PARAMETERS.items()
                if isinstance(default, (int, float)) and not isinstance(default, bool)]
-    assert set(numeric) <= set(config_module.RANGES)
+    assert set(numeric) <= set(ranges.RANGES)
     for name in numeric:
         default = config_module.ALL_PARAMETERS[name][0]
-        low, high, unit, _ = config_module.RANGES[name]
+        low, high, unit, _ = ranges.RANGES[name]
         value = type(default)(high * 10 + 1)
         expected = f'config parameters: {name} must be from {low:g} to {high:g}' + (
             f' {unit}' if unit else '')

@@ -169,7 +169,7 @@ def test_a_region_with_the_other_regions_fields_is_refused(workload, message):
 
 
 def test_replan_lists_a_malformed_task_as_a_bad_request():
-    from cable_balance_planner.ros.replay import classify, Recorded, Request, SKIPPED
+    from cable_balance_planner.ros.replan import classify, Recorded, Request, SKIPPED
 
     refused = Recorded(ok=False, message='bad request: point 3 of the task is outside the '
                                          'workspace')

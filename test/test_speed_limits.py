@@ -270,9 +270,10 @@ def test_max_speed_in_the_parameters(value, expected):
     assert config.robot.without_limits().max_speed == (math.inf,) * 3
 
 
-@pytest.mark.parametrize('value, message', [(0.0, 'max_speed must be > 0 m/s'),
-                                            ([1.0, 2.0], 'max_speed must be one number or 3'),
-                                            (float('nan'), 'max_speed must be > 0 m/s')])
+@pytest.mark.parametrize('value, message', [
+    (0.0, r'robot.max_speed must be from 0.001 to 1000 m/s \(or .inf: none\), got 0'),
+    ([1.0, 2.0], 'max_speed must be one number or 3'),
+    (float('nan'), r'robot.max_speed must be from 0.001 to 1000 m/s \(or .inf: none\), got nan')])
 def test_bad_max_speed_is_a_one_line_error(value, message):
     with pytest.raises(ValueError, match=message):
         config_from_params(flatten({'robot': {'max_speed': value}}))
@@ -302,7 +303,8 @@ def test_the_node_and_the_cli_read_max_speed_from_the_parameters_file(tmp_path):
                           '--config', str(bad), '--json'], capture_output=True, text=True,
                          timeout=120)
     assert cli.returncode == 2 and cli.stdout == ''
-    assert cli.stderr.count('\n') == 1 and 'max_speed must be > 0 m/s' in cli.stderr
+    assert cli.stderr.count('\n') == 1 and \
+        'robot.max_speed must be from 0.001 to 1000 m/s (or .inf: none), got -1' in cli.stderr
 
 
 def write_reference():
