@@ -12,8 +12,7 @@ import time
 from cable_balance_planner.core.indirect.bvp import SolverOptions
 from cable_balance_planner.core.model.robot import paper_robot
 from cable_balance_planner.core.planning import config as config_module
-from cable_balance_planner.core.planning import ranges
-from cable_balance_planner.core.planning import pipeline
+from cable_balance_planner.core.planning import pipeline, ranges
 from cable_balance_planner.core.planning.config import config_from_params
 from cable_balance_planner.core.planning.moves import Move, MoveSolver
 from cable_balance_planner.core.planning.pipeline import plan
