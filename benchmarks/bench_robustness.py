@@ -17,6 +17,8 @@ planned in both modes with the default options (time budget 2 s) and the default
 - infeasible: the planner says no motion within the limits exists in tf; with --verify the
   independent direct method of test/direct_reference.py is asked too (confirmed when it
   finds no feasible motion either);
+- approximate: balanced mode's verified plan whose counterweights are not proven the best
+  (printed with its certified gap and why); not counted as answered;
 - failed: any other status.
 
 It prints, per set and mode, the counts, the share answered correctly (success, or a
@@ -78,7 +80,7 @@ def run_set(name, count, seed, verify, limits_off):
     rows = []
     for mode in ('fixed', 'balanced'):
         times, counts, failures = [], {'success': 0, 'infeasible': 0, 'confirmed': 0,
-                                       'failed': 0}, []
+                                       'approximate': 0, 'failed': 0}, []
         for k, (a, b, tf) in enumerate(tasks(anchors, count, seed, z_top)):
             result = plan(a, b, tf, mode=mode, robot=robot, compare=False)
             times.append(result.solve_time_ms)
@@ -91,6 +93,12 @@ def run_set(name, count, seed, verify, limits_off):
                 elif verify:
                     failures.append((k, tf, a, b, 'infeasible, but the direct method '
                                      'found a feasible motion'))
+            elif result.status == 'approximate':
+                # a verified plan whose masses are not proven best: why, and its gap
+                counts['approximate'] += 1
+                why = result.message.split('not proven the best: ')[-1]
+                failures.append((k, tf, a, b, f'approximate (gap {result.balance_gap}): '
+                                 f'{why[:110]}'))
             else:
                 counts['failed'] += 1
                 failures.append((k, tf, a, b, f'{result.status}: {result.message[:90]}'))
@@ -99,7 +107,8 @@ def run_set(name, count, seed, verify, limits_off):
         q = np.percentile(times, [50, 99])
         confirmed = f' ({counts["confirmed"]} confirmed)' if verify else ''
         print(f'{name:5s} {mode:8s} {count} tasks: {counts["success"]} success, '
-              f'{counts["infeasible"]} infeasible{confirmed}, {counts["failed"]} failed; '
+              f'{counts["infeasible"]} infeasible{confirmed}, {counts["approximate"]} '
+              f'approximate, {counts["failed"]} failed; '
               f'answered {100.0 * answered / count:.1f} %; solve ms median {q[0]:.0f}, '
               f'p99 {q[1]:.0f}', flush=True)
         for k, tf, a, b, what in failures:
