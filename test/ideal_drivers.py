@@ -166,3 +166,29 @@ def goal_walk(robot, start, count, seed, step=0.12):
             X = candidate
             goals.append(X)
     return goals
+
+
+def goals_in_motion(client, goals, timeout=120.0):
+    """
+    Publish ``goals`` on ~/goal_pose 0.1 s apart (the first 0.3 s from now); await statuses.
+
+    The goal before them is already executing, so each is planned in motion. Returns the
+    statuses that arrived meanwhile, {request_id: (DiagnosticStatus, key/values)}, once
+    there are as many as goals (or the timeout passed: fewer).
+    """
+    from planner_client import goal_pose
+    before = len(client.received['plan_status'])
+    for k, goal in enumerate(goals):
+        client.spin_for(0.1 if k else 0.3)
+        client.sent += 1
+        client.pubs['goal_pose'].publish(goal_pose(goal))
+
+    def statuses():
+        out = {}
+        for array in client.received['plan_status'][before:]:
+            values = {kv.key: kv.value for kv in array.status[0].values}
+            out[int(values['request_id'])] = (array.status[0], values)
+        return out
+
+    client.spin_until(lambda: len(statuses()) >= len(goals), timeout)
+    return statuses()

@@ -13,7 +13,7 @@ import inspect
 from cable_balance_planner import plan
 from cable_balance_planner.core.model.robot import paper_robot
 from diagnostic_msgs.msg import DiagnosticStatus
-from ideal_drivers import goal_walk, IdealDrivers, splice_jumps
+from ideal_drivers import goal_walk, goals_in_motion, IdealDrivers, splice_jumps
 import numpy as np
 from numpy_model import lengths_jacobian
 from planner_client import check_installed_copy, goal_pose, NodeProcess, PlannerClient
@@ -56,22 +56,9 @@ def test_goals_at_10_hz_are_all_spliced_without_a_jump(client):
     first = client.send('goal_pose', goal_pose(goals[0]))
     assert first.level == 'OK' and first.values['start_source'] == 'measured', \
         first.status.message
-    before = len(client.received['plan_status'])
     first_id = client.sent + 1
-    for k, goal in enumerate(goals[1:]):
-        client.spin_for(0.1 if k else 0.3)
-        client.sent += 1
-        client.pubs['goal_pose'].publish(goal_pose(goal))
-
-    def statuses():
-        out = {}
-        for array in client.received['plan_status'][before:]:
-            values = {kv.key: kv.value for kv in array.status[0].values}
-            out[int(values['request_id'])] = (array.status[0], values)
-        return out
-
-    assert client.spin_until(lambda: len(statuses()) >= len(goals) - 1, 120.0)
-    replies = statuses()
+    replies = goals_in_motion(client, goals[1:])
+    assert len(replies) >= len(goals) - 1
     for request_id in range(first_id, first_id + len(goals) - 1):
         status, values = replies[request_id]
         assert status.level == DiagnosticStatus.OK, f'request {request_id}: {status.message}'

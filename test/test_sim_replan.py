@@ -27,7 +27,7 @@ from rclpy.parameter import Parameter
 
 pytest.importorskip('mujoco')
 sim_client = pytest.importorskip('sim_client')
-from ideal_drivers import Commanded, goal_walk, splice_jumps  # noqa: E402, I100
+from ideal_drivers import Commanded, goal_walk, goals_in_motion, splice_jumps  # noqa: E402, I100
 
 pytestmark = pytest.mark.skipif('start_velocity' not in inspect.signature(plan).parameters,
                                 reason='plan() has no start_velocity yet')
@@ -165,21 +165,9 @@ def test_goals_at_10_hz_for_3_s_are_all_spliced(nodes):
     before_trajectories = len(client.received['pulley_trajectory'])
     first = client.send('goal_pose', goal_pose(goals[0]))
     assert first.level == 'OK', first.status.message
-    before = len(client.received['plan_status'])
-    for k, goal in enumerate(goals[1:]):
-        client.spin_for(0.1 if k else 0.3)
-        client.sent += 1
-        client.pubs['goal_pose'].publish(goal_pose(goal))
-
-    def statuses():
-        out = {}
-        for array in client.received['plan_status'][before:]:
-            values = {kv.key: kv.value for kv in array.status[0].values}
-            out[int(values['request_id'])] = (array.status[0], values)
-        return out
-
-    assert client.spin_until(lambda: len(statuses()) >= len(goals) - 1, 120.0)
-    for request_id, (status, values) in sorted(statuses().items()):
+    replies = goals_in_motion(client, goals[1:])
+    assert len(replies) >= len(goals) - 1
+    for request_id, (status, values) in sorted(replies.items()):
         assert status.level == DiagnosticStatus.OK, f'request {request_id}: {status.message}'
         assert values['start_source'] == 'splice', f'request {request_id}: not in motion'
     commanded = trajectories(client)[before_trajectories:]
