@@ -17,6 +17,10 @@ planned in both modes with the default options (time budget 2 s) and the default
 - infeasible: the planner says no motion within the limits exists in tf; with --verify the
   independent direct method of test/direct_reference.py is asked too (confirmed when it
   finds no feasible motion either);
+- with --verify, every balanced success is checked against that direct method multi-started
+  in the masses (`DIRECT_STARTS`: its own least-squares start, none, half and all of
+  counterweight_max): a success whose J exceeds the direct method's best by more than
+  `VERIFY_TOL` (relative) counts as a failure; the worst excess is printed;
 - approximate: balanced mode's verified plan whose counterweights are not proven the best
   (printed with its certified gap and why); not counted as answered;
 - failed: any other status.
@@ -59,15 +63,48 @@ def tasks(anchors, count, seed, z_top):
         yield ends[0], ends[1], float(np.exp(rng.uniform(np.log(0.2), np.log(30.0))))
 
 
+# Start masses of the verifying direct method, as fractions of counterweight_max (None:
+# its own start, the bounded least-squares masses of the minimum-jerk move).
+DIRECT_STARTS = (None, 0.0, 0.5, 1.0)
+# A balanced success may exceed the direct method's best J by this much (relative).
+VERIFY_TOL = 1e-3
+
+
+def direct(robot, a, b, tf, mode, initial_counterweights=None):
+    """Solve the task by the independent direct method with the robot's limits."""
+    return ref.solve_direct(robot.P, robot.mass, robot.pulley_radius, robot.pulley_inertia,
+                            robot.damping, robot.gravity, a, b, tf,
+                            counterweights=np.zeros(robot.n_cables) if mode == 'fixed'
+                            else None, mc_upper=robot.counterweight_max,
+                            initial_counterweights=initial_counterweights,
+                            min_tension=robot.min_tension, max_tension=robot.max_tension,
+                            max_torque=np.array(robot.max_torque),
+                            min_height=robot.min_height, n_intervals=60, tol=1e-8)
+
+
 def direct_feasible(robot, a, b, tf, mode):
     """Whether the direct method finds a motion within the robot's limits."""
-    sol = ref.solve_direct(robot.P, robot.mass, robot.pulley_radius, robot.pulley_inertia,
-                           robot.damping, robot.gravity, a, b, tf,
-                           counterweights=np.zeros(robot.n_cables) if mode == 'fixed' else None,
-                           min_tension=robot.min_tension, max_tension=robot.max_tension,
-                           max_torque=np.array(robot.max_torque), min_height=robot.min_height,
-                           n_intervals=60, tol=1e-8)
-    return bool(sol.success)
+    return bool(direct(robot, a, b, tf, mode).success)
+
+
+def direct_best(robot, a, b, tf):
+    """Return the lowest balanced J of the direct method over `DIRECT_STARTS` (or None)."""
+    best = None
+    for share in DIRECT_STARTS:
+        mc0 = None if share is None else np.full(robot.n_cables,
+                                                 share * robot.counterweight_max)
+        sol = direct(robot, a, b, tf, 'balanced', mc0)
+        if sol.success and (best is None or sol.objective < best.objective):
+            best = sol
+    return best
+
+
+def verify_balanced(robot, a, b, tf, result):
+    """Return (J - J_direct) / J_direct of a balanced success (None: no direct solution)."""
+    best = direct_best(robot, a, b, tf)
+    if best is None:
+        return None
+    return float((result.objective - best.objective) / max(best.objective, 1e-300))
 
 
 def run_set(name, count, seed, verify, limits_off):
@@ -80,12 +117,25 @@ def run_set(name, count, seed, verify, limits_off):
     rows = []
     for mode in ('fixed', 'balanced'):
         times, counts, failures = [], {'success': 0, 'infeasible': 0, 'confirmed': 0,
-                                       'approximate': 0, 'failed': 0}, []
+                                       'approximate': 0, 'failed': 0, 'verified': 0}, []
+        worst = None
         for k, (a, b, tf) in enumerate(tasks(anchors, count, seed, z_top)):
             result = plan(a, b, tf, mode=mode, robot=robot, compare=False)
             times.append(result.solve_time_ms)
             if result.success:
                 counts['success'] += 1
+                if verify and mode == 'balanced':
+                    excess = verify_balanced(robot, a, b, tf, result)
+                    if excess is not None:
+                        counts['verified'] += 1
+                        if worst is None or excess > worst[0]:
+                            worst = (excess, k, result.objective)
+                        if excess > VERIFY_TOL:
+                            counts['success'] -= 1
+                            counts['failed'] += 1
+                            failures.append((k, tf, a, b, f'success with J '
+                                             f'{result.objective:.6g}, {excess:.2e} above '
+                                             "the direct method's best"))
             elif result.status == 'infeasible':
                 counts['infeasible'] += 1
                 if verify and not direct_feasible(robot, a, b, tf, mode):
@@ -111,6 +161,10 @@ def run_set(name, count, seed, verify, limits_off):
               f'approximate, {counts["failed"]} failed; '
               f'answered {100.0 * answered / count:.1f} %; solve ms median {q[0]:.0f}, '
               f'p99 {q[1]:.0f}', flush=True)
+        if worst is not None:
+            print(f'      verified {counts["verified"]} balanced successes against the '
+                  f'direct method ({len(DIRECT_STARTS)} starts in the masses): worst J '
+                  f'excess {worst[0]:.2e} (task {worst[1]}, J {worst[2]:.6g})', flush=True)
         for k, tf, a, b, what in failures:
             print(f'      task {k}: {np.round(a, 4).tolist()} -> {np.round(b, 4).tolist()}, '
                   f'tf {tf:.4f} s: {what}', flush=True)
@@ -126,7 +180,8 @@ def main():
     parser.add_argument('--six', type=int, default=100)
     parser.add_argument('--seed', type=int, default=7)
     parser.add_argument('--verify', action='store_true',
-                        help='check every infeasible answer with the direct method')
+                        help='check every infeasible answer and every balanced success '
+                             'with the direct method')
     parser.add_argument('--limits-off', action='store_true',
                         help='plan the unconstrained problem (the fast path alone)')
     args = parser.parse_args()

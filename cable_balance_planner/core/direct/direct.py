@@ -378,7 +378,8 @@ def solve_coarse_multistart(robot, start, goal, final_time, *, starts=3, time_li
     -------
     CoarseSolution
         The successful solution of lowest J (else the first result); ``attempts`` lists
-        every start with its J, ``iterations`` and ``solve_time_ms`` cover all starts.
+        every start with its J, ``solutions`` holds every successful one (in the order of
+        the starts), ``iterations`` and ``solve_time_ms`` cover all starts.
 
     """
     t_start = time.perf_counter()
@@ -390,7 +391,7 @@ def solve_coarse_multistart(robot, start, goal, final_time, *, starts=3, time_li
     else:
         masses = np.asarray(starts, dtype=float).reshape(-1, robot.n_cables)
     deadline = None if time_limit is None else t_start + float(time_limit)
-    best, first, log, iterations = None, None, [], 0
+    best, first, log, iterations, solutions = None, None, [], 0, []
     for mc in masses:
         remaining = None if deadline is None else deadline - time.perf_counter()
         if remaining is not None and remaining <= 0.0:
@@ -402,10 +403,12 @@ def solve_coarse_multistart(robot, start, goal, final_time, *, starts=3, time_li
         log.append(f'start {np.round(mc, 3).tolist()}: {result.status}, '
                    f'J = {result.objective:.6g}')
         first = first or result
-        if result.success and (best is None or result.objective < best.objective):
-            best = result
+        if result.success:
+            solutions.append(result)
+            if best is None or result.objective < best.objective:
+                best = result
     out = best or first
-    out.attempts, out.iterations = log, iterations
+    out.attempts, out.iterations, out.solutions = log, iterations, solutions
     out.solve_time_ms = (time.perf_counter() - t_start) * 1e3
     return out
 

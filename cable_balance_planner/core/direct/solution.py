@@ -94,6 +94,9 @@ class CoarseSolution:
         Wall-clock time of the whole call.
     attempts : list of str
         What was tried, in order.
+    solutions : list of CoarseSolution
+        `solve_coarse_multistart` only: the successful solution of every start, in order
+        (the basins of J(mc) it found, each at the same resolution).
 
     """
 
@@ -113,6 +116,7 @@ class CoarseSolution:
     iterations: int = 0
     solve_time_ms: float = 0.0
     attempts: list = field(default_factory=list)
+    solutions: list = field(default_factory=list)
 
     @property
     def success(self):

@@ -17,6 +17,7 @@ from .failures import numerical_failure
 from .outcome import failure
 from .problem import Budget, build_problem, check_request, make_options
 from ..indirect.bvp import budget_message
+from ..indirect.guess import coarse_guess
 from ..limit_check import violation_message
 from ..model.robot import paper_robot
 from ..result import PlanResult
@@ -254,12 +255,16 @@ def check_optimality(result, problem, budget):
     basins), two independent checks run before ``success``:
 
     - the coarse direct solve (in balanced mode multi-started in the masses, from light to
-      heavy: `stages.coarse_multistart`) must not find a lower J beyond its discretisation
-      error (``heuristics.coarse_margin``); a lower one restarts the indirect method from
-      it, and if that does not finish, the plan is 'approximate';
+      heavy, and from the plan's own masses: `stages.coarse_multistart`) must not find a
+      lower J beyond ``heuristics.coarse_margin``. Balanced mode ranks the basins at one
+      resolution: the best coarse J against the coarse J of the plan's own basin
+      (`own_basin`), not against the plan's J, which is finer by up to 30 % on slow moves.
+      A lower one restarts the indirect method from it, and if that does not finish, the
+      plan is 'approximate';
     - balanced mode: the fixed-mode optimum at the returned masses must not be lower (else
-      the trajectory is not even a minimum for its own masses); a lower one restarts the
-      balanced solve from it.
+      the trajectory is not even a minimum for its own masses). It is solved from the
+      coarse solution of the plan's basin (`fixed_check`), a start independent of the
+      plan's trajectory; a lower one restarts the balanced solve from it.
 
     The outcome is in ``result.optimality_check``: what was checked, the objectives found,
     and whether the answer was replaced. A balanced plan already within the objective
@@ -274,21 +279,26 @@ def check_optimality(result, problem, budget):
                                    'note': 'minimality checks run for n > 3 cables or '
                                            f'tf > {h.hard_motion_time:g} s'}
         return result
-    best, checks, unproven = result, [], []
+    best, checks, unproven, coarse = result, [], [], None
     balanced = result.mode == 'balanced'
     # the coarse direct solve first: in balanced mode it ranks the basins of J(mc)
     if not budget.spent():
         if balanced:
-            coarse = stages.coarse_multistart(problem, budget, [result.counterweights])
+            coarse = stages.coarse_multistart(problem, budget, [result.counterweights],
+                                              known=result.coarse_solution,
+                                              share=1.0 - h.fixed_check_share)
         else:
             coarse = result.coarse_solution     # the one the plan started from, if any
             if coarse is None:
                 coarse = stages.coarse_solve(problem, budget)
+        own = own_basin(coarse, result, h) if balanced else None
+        reference = best.objective if own is None else own.objective
         passed = (None if not coarse.success
-                  else bool(coarse.objective >= best.objective * (1.0 - h.coarse_margin)))
+                  else bool(coarse.objective >= reference * (1.0 - h.coarse_margin)))
         checks.append({'check': 'coarse direct solve'
                                 + (' (multi-start in the masses)' if balanced else ''),
                        'objective': coarse.objective if coarse.success else None,
+                       **({'own_basin_objective': own.objective} if own is not None else {}),
                        'passed': passed,
                        **({} if coarse.success else {'note': coarse.message[:120]})})
         if passed is False:
@@ -304,7 +314,7 @@ def check_optimality(result, problem, budget):
                        'note': 'no time left in the budget'})
     if balanced and not budget.spent():
         tolerance = h.minimality_tol * max(abs(best.objective), 1e-12)
-        fixed = solve_extremal(problem.fixed(best.counterweights), budget, fastest=False)
+        fixed = fixed_check(best, problem, budget, coarse)
         # no fixed-mode plan found (the budget ran out, or no convergence): not checked
         passed = bool(fixed.objective >= best.objective - tolerance) if fixed.success \
             else None
@@ -325,6 +335,46 @@ def check_optimality(result, problem, budget):
     if balanced and unproven:
         return approximate(best, '; '.join(unproven))
     return best
+
+
+def own_basin(coarse, result, heuristics):
+    """
+    Return the multi-start's coarse solution in the basin of `result`'s masses, or None.
+
+    The lowest J among the successful starts whose masses are all within
+    ``heuristics.basin_radius`` of the plan's: the plan's basin at the coarse resolution.
+    """
+    mc = np.asarray(result.counterweights, dtype=float)
+    near = [s for s in getattr(coarse, 'solutions', None) or []
+            if np.max(np.abs(np.asarray(s.mc) - mc)) <= heuristics.basin_radius]
+    return min(near, key=lambda s: s.objective) if near else None
+
+
+def fixed_check(best, problem, budget, coarse=None):
+    """
+    Solve the fixed-mode problem at the masses of `best`, independently of its trajectory.
+
+    From the multi-start's coarse solution nearest those masses (its trajectory is the
+    direct method's, from the minimum-jerk guess), the fixed-mode indirect solve at the
+    plan's masses; when there is none or it fails, the whole pipeline in fixed mode.
+
+    Returns
+    -------
+    PlanResult
+        The fixed-mode plan (``success`` False if none was found).
+
+    """
+    fixed_problem = problem.fixed(best.counterweights)
+    solutions = getattr(coarse, 'solutions', None) or []
+    if solutions:
+        mc = np.asarray(best.counterweights, dtype=float)
+        nearest = min(solutions, key=lambda s: np.max(np.abs(np.asarray(s.mc) - mc)))
+        guess = coarse_guess(nearest, problem.robot, balanced=False)
+        guess.mc = mc
+        fixed = stages.from_coarse_guess(fixed_problem, budget, nearest, guess)
+        if fixed is not None:
+            return fixed
+    return solve_extremal(fixed_problem, budget, fastest=False)
 
 
 def _better(current, candidate, heuristics):

@@ -74,8 +74,18 @@ class Heuristics:
         than this shows a better minimum (two solves of one extremal at the default tol
         agree in J to ~2e-6: a tighter margin restarts the balanced solve for nothing).
     coarse_margin : float
-        A coarse J lower by more than this (relative) shows a better minimum (the coarse
-        direct solution's discretisation error is ~0.2 % in J).
+        A coarse J lower by more than this (relative) than the coarse J of the plan's own
+        basin shows a better basin. Basins are ranked at one resolution: the coarse
+        solution's discretisation error in J is ~0.2 % on fast moves but 5-30 % on slow
+        balanced ones (J 1e-5-1e-2), more than the gaps between basins.
+    basin_radius : float
+        kg; a coarse solution whose masses are all within this of the plan's lies in the
+        plan's basin (coarse and fine optima of one basin differ by up to 0.1 kg; the
+        audit's distinct basins by 0.6-1.7 kg in at least one mass).
+    fixed_check_share : float
+        Share of the budget left at the minimality checks of a balanced plan kept for the
+        fixed-mode check after the coarse multi-start (one indirect solve from a coarse
+        solution, 0.1-0.3 s).
     objective_floor : float
         The objective floor of balanced mode, relative to the effort of the unbalanced
         minimum-jerk motion (`guess.unbalanced_effort`): a plan whose J is at most this far
@@ -107,11 +117,13 @@ class Heuristics:
     slow_coarse_intervals: int = 60
     small_violation: float = 0.2
     barrier_share: float = 0.5
-    rebalance_share: float = 0.5
+    rebalance_share: float = 0.8
     block_size: int = 3
     hard_motion_time: float = 2.0
     minimality_tol: float = 1e-5
     coarse_margin: float = 0.01
+    basin_radius: float = 0.25
+    fixed_check_share: float = 0.3
     objective_floor: float = 1e-6
     fastest_step: float = 2e-3
     fastest_tol: float = 1e-3

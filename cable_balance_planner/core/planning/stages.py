@@ -276,26 +276,46 @@ def coarse_solve(problem, budget):
                         start_velocity=problem.ends.start_velocity)
 
 
-def coarse_multistart(problem, budget, masses=()):
+def coarse_multistart(problem, budget, masses=(), known=None, share=1.0):
     """
     Solve the balanced coarse direct problem from several start masses; return the best.
 
     J(mc) has several basins (the audit found plans 1.8-107 times above the best one, all
-    at lighter masses than the best), so the starts span them: the masses that suit the
-    minimum-jerk motion best (least squares), none, the heaviest (`mass_starts`), the
-    end-effector mass on every cable, and `masses` (e.g. the plan's own). The budget is
+    at lighter masses than the best), so the starts span them: `masses` first (e.g. the
+    plan's own, so that its basin is ranked however little time there is), the masses that
+    suit the minimum-jerk motion best (least squares), none, the heaviest (`mass_starts`),
+    and the end-effector mass on every cable. `known`: a balanced coarse solution of the
+    same problem already solved from the least-squares start (the pipeline's own), which
+    takes that start's place. The starts get `share` of the budget left; the budget is
     extended by the time of building the NLP.
+
+    Returns
+    -------
+    CoarseSolution
+        The lowest J found, with ``solutions`` (every successful start, `known` included)
+        and ``attempts``.
+
     """
     robot = problem.robot
     intervals = problem.coarse_intervals()
     budget.extend(prepare_coarse(robot, intervals))
-    starts = [*mass_starts(robot, problem.start, problem.goal, problem.final_time, 3),
-              np.full(robot.n_cables, min(robot.mass, robot.counterweight_max)),
-              *[np.asarray(m, dtype=float) for m in masses]]
-    return solve_coarse_multistart(robot, problem.start, problem.goal, problem.final_time,
-                                   starts=np.array(starts), intervals=intervals,
-                                   limits=robot.has_limits, time_limit=budget.left(),
-                                   start_velocity=problem.ends.start_velocity)
+    defaults = mass_starts(robot, problem.start, problem.goal, problem.final_time, 3)
+    usable = (known is not None and known.success and known.t.size == intervals + 1
+              and abs(known.final_time - problem.final_time) <= 1e-12 * problem.final_time)
+    starts = [*[np.asarray(m, dtype=float) for m in masses], *defaults[1 if usable else 0:],
+              np.full(robot.n_cables, min(robot.mass, robot.counterweight_max))]
+    out = solve_coarse_multistart(robot, problem.start, problem.goal, problem.final_time,
+                                  starts=np.array(starts), intervals=intervals,
+                                  limits=robot.has_limits, time_limit=share * budget.left(),
+                                  start_velocity=problem.ends.start_velocity)
+    if not usable:
+        return out
+    solutions = [known, *out.solutions]
+    best = min(solutions, key=lambda s: s.objective)
+    best.solutions = solutions
+    best.attempts = [f'start {np.round(known.mc, 3).tolist()} (the plan\'s coarse '
+                     f'solution): {known.status}, J = {known.objective:.6g}', *out.attempts]
+    return best
 
 
 def solve_constrained(problem, budget, J_ref, guess, ladder=BARRIER_LADDER):
