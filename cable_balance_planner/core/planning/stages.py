@@ -313,7 +313,7 @@ def coarse_multistart(problem, budget, masses=(), known=None, share=1.0):
     solutions = [known, *out.solutions]
     best = min(solutions, key=lambda s: s.objective)
     best.solutions = solutions
-    best.attempts = [f'start {np.round(known.mc, 3).tolist()} (the plan\'s coarse '
+    best.attempts = [f"start {np.round(known.mc, 3).tolist()} (the pipeline's coarse "
                      f'solution): {known.status}, J = {known.objective:.6g}', *out.attempts]
     return best
 
