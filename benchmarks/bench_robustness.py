@@ -37,6 +37,7 @@ import os
 import sys
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core.planning.warmup import prepare_solvers
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
@@ -113,6 +114,7 @@ def run_set(name, count, seed, verify, limits_off):
     robot = RobotParameters(anchors=anchors)
     if limits_off:
         robot = robot.without_limits()
+    prepare_solvers(robot)      # the compiled models and every coarse NLP: no build is timed
     plan(*next(tasks(anchors, 1, seed, z_top)), robot=robot, compare=False)   # warm-up
     rows = []
     for mode in ('fixed', 'balanced'):

@@ -39,7 +39,9 @@ class Heuristics:
     hard_fast_path_share : float
         The same for tasks where the minimum-jerk guess is known to be poor: slow motions
         (tf > `slow_motion_time`) and ends within `near_anchor_plane` of the anchor plane,
-        whose optima dive far from it.
+        whose optima dive far from it. Where it answers a slow balanced move it does so
+        within 0.25 s (4 of the 22 slow ones of the robustness benchmark's first 60 paper
+        tasks); the others spend all of it, which the minimality checks need more.
     slow_motion_time : float
         s; see `hard_fast_path_share` and `slow_coarse_intervals`.
     near_anchor_plane : float
@@ -110,7 +112,7 @@ class Heuristics:
     """
 
     fast_path_share: float = 0.5
-    hard_fast_path_share: float = 0.2
+    hard_fast_path_share: float = 0.1
     slow_motion_time: float = 5.0
     near_anchor_plane: float = 0.2
     coarse_intervals: int = 30

@@ -38,4 +38,5 @@ def prepare_solvers(robot, coarse=True):
     heuristics = Heuristics()
     for intervals in sorted({heuristics.coarse_intervals, heuristics.slow_coarse_intervals}):
         prepare(robot.n_cables, intervals, least_violation=robot.has_limits,
-                minimum_time=robot.has_limits, tension_rows=finite[0] or finite[1])
+                minimum_time=robot.has_limits, tension_rows=finite[0] or finite[1],
+                speed_rows=finite[4])
