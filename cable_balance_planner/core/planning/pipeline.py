@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from . import stages
+from . import stages, worker
 from .failures import numerical_failure
 from .outcome import failure
 from .problem import Budget, build_problem, check_request, make_options
@@ -76,18 +76,51 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     problem = build_problem(robot, ends, final_time, mode, mc, options)
     # the budget starts once the compiled model is loaded (its one-time build excluded)
     budget = Budget.of(options.time_budget)
+    unbalanced = start_unbalanced(problem, budget, compare)
     try:
         result = solve_plan(problem, budget)
     except (ArithmeticError, np.linalg.LinAlgError) as error:
         result = numerical_failure(robot, ends.start, ends.goal, final_time, mode, mc, error)
     if result.status == 'approximate':
-        certify(result, problem, budget)
+        certify(result, problem, budget, unbalanced)
     elif compare and result.success:
         t1 = time.perf_counter()
-        compare_unbalanced(result, options, budget.deadline, problem)
+        compare_unbalanced(result, options, budget.deadline, problem, unbalanced)
         result.compare_time_ms = (time.perf_counter() - t1) * 1e3
     result.solve_time_ms = (time.perf_counter() - t0) * 1e3
     return result
+
+
+def start_unbalanced(problem, budget, compare):
+    """
+    Start J_unb on the second core for a balanced request that will want it (or None).
+
+    Wanted: with `compare`, and where the plan may end `approximate` (its certified gap
+    needs J_unb): more than three cables or tf > ``heuristics.hard_motion_time``. The
+    worker's solve (`worker.submit_unbalanced`) may run until the deadline of `certify`.
+    """
+    h, robot = problem.heuristics, problem.robot
+    if problem.mode != 'balanced' or robot.counterweight_max <= 0.0:
+        return None
+    if not (compare or robot.n_cables > 3 or problem.final_time > h.hard_motion_time):
+        return None
+    return worker.submit_unbalanced(
+        problem, budget.deadline + h.gap_share * problem.options.time_budget)
+
+
+def unbalanced_answer(future, deadline):
+    """
+    Wait until `deadline` for the worker's ``(status, objective)`` of the unbalanced task.
+
+    Returns ``('time_budget', None)`` if it is not there by then, None if the worker
+    failed (the caller then solves the task itself).
+    """
+    try:
+        return future.result(timeout=max(0.0, deadline - time.perf_counter()))
+    except TimeoutError:
+        return 'time_budget', None
+    except RuntimeError:
+        return None
 
 
 def approximate(result, why):
@@ -108,18 +141,19 @@ def approximate(result, why):
     return result
 
 
-def certify(result, problem, budget):
+def certify(result, problem, budget, unbalanced=None):
     """
     Give an approximate balanced plan its certified gap J / J_unb; success if it is small.
 
-    J_unb comes from the unbalanced solve of the same task, which may run
-    ``heuristics.gap_share`` of the time budget past the deadline. With the gap at most
-    ``options.balance_tolerance`` the plan is a success: no balancing is better by more.
+    J_unb comes from the unbalanced solve of the same task (`unbalanced`: its Future in
+    the worker process, started with the plan), which may run ``heuristics.gap_share`` of
+    the time budget past the deadline. With the gap at most ``options.balance_tolerance``
+    the plan is a success: no balancing is better by more.
     """
     options = problem.options
     t1 = time.perf_counter()
     deadline = max(budget.deadline, t1 + problem.heuristics.gap_share * options.time_budget)
-    compare_unbalanced(result, options, deadline, problem)
+    compare_unbalanced(result, options, deadline, problem, unbalanced)
     result.compare_time_ms = (time.perf_counter() - t1) * 1e3
     gap = result.balance_gap
     if gap is None:
@@ -134,7 +168,7 @@ def certify(result, problem, budget):
     return result
 
 
-def compare_unbalanced(result, options, deadline=None, problem=None):
+def compare_unbalanced(result, options, deadline=None, problem=None, unbalanced=None):
     """
     Set ``result.objective_unbalanced``: J of the same task with all counterweights zero.
 
@@ -152,11 +186,15 @@ def compare_unbalanced(result, options, deadline=None, problem=None):
         ``options.time_budget``.
     problem : Problem, optional
         The plan's problem (its models are reused); default built from the result.
+    unbalanced : Future, optional
+        The same solve started in the worker process (`start_unbalanced`); its answer is
+        used when it comes by `deadline`, the solve runs here when the worker failed.
 
     Returns
     -------
     PlanResult
-        The unbalanced plan (`result` itself if it is one).
+        The unbalanced plan (`result` itself if it is one; from the worker, a result with
+        its status and objective only).
 
     """
     if result.mode == 'fixed' and not np.any(result.counterweights):
@@ -166,18 +204,33 @@ def compare_unbalanced(result, options, deadline=None, problem=None):
     robot = result.robot
     if deadline is None:
         deadline = time.perf_counter() + options.time_budget
+    answer = None if unbalanced is None else unbalanced_answer(unbalanced, deadline)
+    if answer is not None:
+        return _set_unbalanced(result, *answer)
     if problem is None:
         ends, _, _ = check_request(robot, result.start, result.goal, result.final_time,
                                    'fixed', None, getattr(result, 'start_velocity', None))
         problem = build_problem(robot, ends, result.final_time, 'fixed', None, options)
     reference = solve_plan(replace(problem, options=options).fixed(np.zeros(robot.n_cables)),
                            Budget(deadline), fastest=False)
-    result.unbalanced_status = reference.status
-    if reference.success:
-        result.objective_unbalanced = reference.objective
-        if result.mode == 'balanced' and reference.objective > 0.0:
-            result.balance_gap = float(result.objective / reference.objective)
+    _set_unbalanced(result, reference.status, reference.objective)
     return reference
+
+
+def _set_unbalanced(result, status, objective):
+    """Record the unbalanced solve's outcome in `result`; return it as a PlanResult."""
+    result.unbalanced_status = status
+    success = status == 'success' and objective is not None
+    if success:
+        result.objective_unbalanced = float(objective)
+        if result.mode == 'balanced' and objective > 0.0:
+            result.balance_gap = float(result.objective / objective)
+    return PlanResult(success=success, status=status, message=f'the unbalanced solve: '
+                      f'{status}', mode='fixed', start=result.start, goal=result.goal,
+                      final_time=result.final_time, robot=result.robot,
+                      counterweights=np.zeros(result.robot.n_cables),
+                      start_velocity=result.start_velocity,
+                      objective=float(objective) if success else float('nan'))
 
 
 def solve_plan(problem, budget, *, fastest=True):

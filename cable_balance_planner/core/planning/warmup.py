@@ -8,6 +8,7 @@ budget excludes both, but the wall time of that first call does not. `prepare_so
 builds them ahead; `solver_kind` tells when a change of the robot needs new ones.
 """
 
+from . import worker
 from .problem import Heuristics, load_models
 from ..direct.transcription import prepare
 from ..indirect.limits import limit_kinds
@@ -29,9 +30,11 @@ def prepare_solvers(robot, coarse=True):
 
     The NLPs: both interval counts (`Heuristics.coarse_intervals` and
     `Heuristics.slow_coarse_intervals`, the defaults), with the least-violation and
-    minimum-time problems where the robot has limits.
+    minimum-time problems where the robot has limits. The worker process of the
+    unbalanced solves (`worker.warm`) builds its own meanwhile.
     """
     load_models(robot)
+    worker.warm(robot)
     if not coarse:
         return
     finite = limit_kinds(robot)

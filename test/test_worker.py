@@ -1,0 +1,130 @@
+"""
+The worker process that solves J_unb on the second core while balanced mode solves.
+
+What a user relies on: the unbalanced effort (and the certified gap) of a balanced plan
+is the project's own fixed-mode optimum of the task, whichever process solved it; a
+script without a ``__main__`` guard is not run a second time; the worker goes when its
+planning process goes, even killed; a dead worker costs an answer nothing.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+from cable_balance_planner import plan
+from cable_balance_planner.core.planning import worker
+from cable_balance_planner.core.planning.pipeline import unbalanced_answer
+import pytest
+
+# A slow balanced move (tf > 2 s: the gap is wanted even without compare).
+TASK = ((0.1877, -0.0979, 0.5931), (0.2294, -0.4108, 0.9), 4.0)
+
+
+def _alive(pid):
+    """Whether process `pid` exists and is not a zombie."""
+    try:
+        with open(f'/proc/{pid}/stat') as stat:
+            return stat.read().split(')')[-1].split()[0] != 'Z'
+    except FileNotFoundError:
+        return False
+
+
+def _wait_gone(pid, seconds=10.0):
+    """Return whether process `pid` ended within `seconds`."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if not _alive(pid):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_job_runs_in_another_process():
+    future = worker.submit(os.getpid)
+    assert future is not None, 'no worker on a machine with two cores'
+    assert future.result(timeout=60) != os.getpid()
+
+
+def test_the_unbalanced_effort_is_the_fixed_mode_optimum():
+    start, goal, tf = TASK
+    balanced = plan(start, goal, tf, time_budget=10.0)
+    assert balanced.success, balanced.message
+    fixed = plan(start, goal, tf, mode='fixed', compare=False, time_budget=10.0)
+    assert fixed.success, fixed.message
+    assert balanced.objective_unbalanced == pytest.approx(fixed.objective, rel=1e-8)
+    assert balanced.balance_gap == pytest.approx(balanced.objective / fixed.objective,
+                                                 rel=1e-8)
+
+
+def test_a_dead_worker_fails_its_jobs_and_the_plan_still_compares():
+    job = worker.submit(time.sleep, 30.0)
+    pid = worker.worker().process.pid
+    os.kill(pid, signal.SIGKILL)
+    with pytest.raises(RuntimeError, match='ended'):
+        job.result(timeout=10)
+    start, goal, tf = TASK
+    result = plan(start, goal, tf, time_budget=10.0)     # a new worker, or none
+    assert result.success and result.objective_unbalanced is not None, result.message
+    assert worker.worker().process.pid != pid
+
+
+def test_no_worker_when_switched_off(monkeypatch):
+    monkeypatch.setenv(worker.DISABLE_ENV, '1')
+    assert worker.submit(os.getpid) is None
+    start, goal, tf = TASK
+    result = plan(start, goal, tf, time_budget=10.0)     # J_unb solved here
+    assert result.success and result.objective_unbalanced is not None, result.message
+
+
+def _script(tmp_path, body):
+    """Write a user script without a __main__ guard; return its path."""
+    path = tmp_path / 'user_script.py'
+    path.write_text(textwrap.dedent(body))
+    return path
+
+
+def test_a_script_without_a_main_guard_runs_once(tmp_path):
+    path = _script(tmp_path, """
+        import os
+        from cable_balance_planner.core.planning import worker
+        print('top level ran', flush=True)
+        print('worker pid differs:', worker.submit(os.getpid).result(timeout=60) != os.getpid())
+    """)
+    out = subprocess.run([sys.executable, str(path)], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert out.count('top level ran') == 1, out
+    assert 'worker pid differs: True' in out, out
+
+
+@pytest.mark.parametrize('how', ['exit', 'killed'])
+def test_the_worker_ends_with_its_process(tmp_path, how):
+    path = _script(tmp_path, """
+        import sys, time
+        from cable_balance_planner.core.planning import worker
+        print(worker.worker().process.pid, flush=True)
+        if sys.argv[1] == 'killed':
+            time.sleep(60)
+    """)
+    parent = subprocess.Popen([sys.executable, str(path), how], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        pid = int(parent.stdout.readline())
+        assert _alive(pid)
+        if how == 'killed':
+            parent.kill()
+        parent.wait(timeout=30)
+        assert _wait_gone(pid), f'worker {pid} outlived its process ({how})'
+    finally:
+        parent.kill()
+        parent.wait()
+
+
+def test_the_answer_does_not_wait_past_the_deadline():
+    future = worker.submit(time.sleep, 3.0)
+    t0 = time.perf_counter()
+    assert unbalanced_answer(future, t0 + 0.2) == ('time_budget', None)
+    assert time.perf_counter() - t0 < 2.5
+    future.result(timeout=30)       # the worker is free again for the next tests
