@@ -213,7 +213,7 @@ def model_minimum(results, lower, upper, Hs=None):
 
 
 def minimise_total(solver, start, known=(), *, reference=None, mc_max=math.inf,
-                   mass_tol=MASS_TOL):
+                   mass_tol=MASS_TOL, evaluated=None):
     """
     Minimise the total objective J(mc) = sum_k J_k(mc) over 0 <= mc <= mc_max.
 
@@ -241,6 +241,8 @@ def minimise_total(solver, start, known=(), *, reference=None, mc_max=math.inf,
         Upper bound of every mass, kg.
     mass_tol : float
         Step length that ends the iteration, kg.
+    evaluated : (float, ndarray, list of PlanResult), optional
+        J, gradient and move results at `start`, already solved (not solved again).
 
     Returns
     -------
@@ -250,7 +252,10 @@ def minimise_total(solver, start, known=(), *, reference=None, mc_max=math.inf,
     n = solver.robot.n_cables
     lower, upper = np.zeros(n), np.full(n, mc_max)
     start = np.clip(np.asarray(start, dtype=float), lower, upper)
-    J, g, results, repaired = _evaluate(solver, start, reference, 'starting point')
+    if evaluated is None:
+        J, g, results, repaired = _evaluate(solver, start, reference, 'starting point')
+    else:
+        (J, g, results), repaired = evaluated, 0
     candidates = [(start, J, g, results)] + [(np.asarray(c[0], dtype=float), *c[1:])
                                              for c in known]
     mc, J, g, results = min(candidates, key=lambda c: c[1])

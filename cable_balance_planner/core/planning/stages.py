@@ -16,6 +16,8 @@ which they run is listed in one place, `pipeline.extremal_stages`:
    answer if its J is within the objective floor.
 5. `release_masses` (balanced): the masses released from that solution.
 6. `from_coarse`: the request's own mode from the coarse solution.
+7. `descend_masses` (balanced, from rest): the masses descended by fixed-mode solves
+   from the fixed-mode plan at the coarse masses.
 """
 
 from dataclasses import dataclass, field, replace
@@ -216,7 +218,38 @@ def from_coarse(problem, budget, progress):
     return Attempt(result, final=True)
 
 
-GLOBALISATION = (coarse_direct, fixed_at_coarse_masses, release_masses, from_coarse)
+def descend_masses(problem, budget, progress):
+    """
+    Stage 7 (balanced, from rest): descend J(mc) by fixed-mode solves from the coarse masses.
+
+    Where the balanced BVP cannot be solved from the coarse solution (slow moves: the
+    released masses diverge, in 3 of 40 slow paper tasks even with a 30 s budget), the
+    bounded Newton method of the task planner (`balancing.minimise_total`, exact gradients
+    dJ/dmc = -mu(tf) of fixed-mode solves) finds the KKT point in the masses from the
+    fixed-mode plan at the coarse masses. Its answer is that fixed-mode plan at the
+    optimal masses; an unfinished descent leaves its best point as the anytime answer.
+    """
+    from .descent import descend
+    fixed = progress.fixed
+    if (progress.stop or not problem.balanced or fixed is None or not fixed.success
+            or np.any(problem.ends.start_velocity) or budget.left() <= 0.0):
+        return Attempt()
+    found = descend(problem, budget, fixed)
+    best = found.results[0] if found.results else None
+    trail = f'descent in the masses ({"success" if found.success else budget.outcome()})'
+    if best is None or not best.success or not best.limits_feasible:
+        return Attempt(trail=trail)
+    if found.success:
+        best.mode, best.active_bounds = 'balanced', list(found.active_bounds)
+        best.coarse_solution = progress.coarse
+        return Attempt(best, final=True)
+    if progress.verified is None or best.objective < progress.verified.objective:
+        progress.verified = best
+    return Attempt(trail=trail)
+
+
+GLOBALISATION = (coarse_direct, fixed_at_coarse_masses, release_masses, from_coarse,
+                 descend_masses)
 
 
 def run_stages(stages, problem, budget, progress):
@@ -377,6 +410,31 @@ def rebalance(fixed, problem, budget, free=None):
                      free, problem.options, budget.deadline, balanced=True,
                      mc_max=robot.counterweight_max)
     result = result_of(bvp, balanced)
+    if not result.success:
+        return None
+    check = dense_check(result)
+    return with_check(result, check) if check.feasible else None
+
+
+def resolve_fixed(previous, problem, budget, mc):
+    """
+    Solve the fixed-mode problem at masses `mc` from the plan `previous`; None if it fails.
+
+    The warm solve of a descent in the masses (`descent.WarmMoveSolver`): it follows the
+    extremal of `previous` as the masses change. The answer keeps every limit.
+    """
+    fixed_problem = problem.fixed(mc)
+    free = np.zeros(np.size(mc), bool)
+    if previous.constrained:
+        guess = SimpleNamespace(sol=SimpleNamespace(x=previous.mesh,
+                                                    y=previous.sol(previous.mesh)),
+                                mc=np.asarray(mc, dtype=float), free=free)
+        result = solve_constrained(fixed_problem, budget, previous.objective, guess=guess)
+        return result if result.success else None
+    bvp = active_set(problem.system, problem.ends, previous.mesh, previous.sol(previous.mesh),
+                     np.asarray(mc, dtype=float), free, problem.options, budget.deadline,
+                     balanced=False, mc_max=problem.robot.counterweight_max)
+    result = result_of(bvp, fixed_problem)
     if not result.success:
         return None
     check = dense_check(result)
