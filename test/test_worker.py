@@ -15,6 +15,7 @@ import textwrap
 import time
 
 from cable_balance_planner import plan
+from cable_balance_planner.core.model.robot import paper_robot
 from cable_balance_planner.core.planning import worker
 from cable_balance_planner.core.planning.pipeline import unbalanced_answer
 import pytest
@@ -48,10 +49,29 @@ def test_a_job_runs_in_another_process():
     assert future.result(timeout=60) != os.getpid()
 
 
-def test_the_unbalanced_effort_is_the_fixed_mode_optimum():
+def test_a_plan_never_starts_the_worker_and_uses_it_once_warm(monkeypatch):
+    worker.shutdown()
+    start, goal, tf = TASK
+    plan(start, goal, tf, time_budget=10.0)
+    assert worker.worker(start=False) is None
+    assert worker.warm(paper_robot()).result(timeout=120) is True
+    assert worker.ready(paper_robot())
+    assert not worker.ready(paper_robot().without_limits())   # another kind of robot
+
+
+def test_the_unbalanced_effort_is_the_fixed_mode_optimum(monkeypatch):
+    assert worker.warm(paper_robot()).result(timeout=120) is True
+    futures = []
+    submit = worker.submit_unbalanced
+
+    def spy(*args):
+        futures.append(submit(*args))
+        return futures[-1]
+    monkeypatch.setattr(worker, 'submit_unbalanced', spy)
     start, goal, tf = TASK
     balanced = plan(start, goal, tf, time_budget=10.0)
     assert balanced.success, balanced.message
+    assert futures and futures[0] is not None and futures[0].done()   # the worker's J_unb
     fixed = plan(start, goal, tf, mode='fixed', compare=False, time_budget=10.0)
     assert fixed.success, fixed.message
     assert balanced.objective_unbalanced == pytest.approx(fixed.objective, rel=1e-8)

@@ -127,8 +127,10 @@ def repair(solver, mc, results, reference, stage='', mode='fixed'):
     A fixed-mode solve can converge to another extremal of the BVP, with a higher J than
     the motion of nearby masses gives (seen for long moves at masses far from their own
     optimum). Such moves are solved again from the `ALTERNATIVE_MESHES`, all in one round,
-    and the best successful solution is kept; a solve that ran out of its time budget is
-    repeated with `BUDGET_FACTOR` times the budget; an infeasible one is final.
+    and the best successful solution is kept; a solve that ran out of its time budget, or
+    a balanced one that ended `approximate` (its masses not proven the best within the
+    budget), is repeated with `BUDGET_FACTOR` times the budget; an infeasible one is
+    final.
 
     Parameters
     ----------
@@ -162,8 +164,9 @@ def repair(solver, mc, results, reference, stage='', mode='fixed'):
     budget = solver.options['time_budget']
     jobs, owners = [], []
     for k in bad:
-        retries = ([{'time_budget': BUDGET_FACTOR * budget}] if results[k].status ==
-                   'time_budget' else [{'initial_nodes': m} for m in ALTERNATIVE_MESHES])
+        retries = ([{'time_budget': BUDGET_FACTOR * budget}] if results[k].status in
+                   ('time_budget', 'approximate')
+                   else [{'initial_nodes': m} for m in ALTERNATIVE_MESHES])
         jobs += [(k, mode, mc if mode == 'fixed' else None, changes) for changes in retries]
         owners += [k] * len(retries)
     again = solver.run(jobs, f'{stage}: {len(bad)} moves again')

@@ -360,7 +360,8 @@ def _balance(solver, optimal):
     """Return (`minimise_total` from `model_minimum`, the unbalanced move results)."""
     n, K = solver.robot.n_cables, len(solver.moves)
     lower, upper = np.zeros(n), np.full(n, solver.robot.counterweight_max)
-    solved = [r for r in optimal if r.success]
+    # an approximate per-move optimum is a plan too: a start, and a frozen-path bound
+    solved = [r for r in optimal if r.success or r.status == 'approximate']
     Hs = [path_hessian(r) for r in solved]
     start = model_minimum(solved, lower, upper, Hs) if solved else np.zeros(n)
     reference = list(zip(solved, Hs)) if len(solved) == K else None

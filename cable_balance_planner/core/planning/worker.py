@@ -5,13 +5,15 @@ Every balanced plan reports J_unb, the optimum of the same task with all counter
 zero (`objective_unbalanced`, and the certified gap ``balance_gap`` = J / J_unb of an
 `approximate` plan). On a slow move that solve takes 0.5-2.5 s, as long as the balanced
 solve itself, so done after it, it does not fit in the time budget. `submit_unbalanced`
-starts it at once in a worker process, one per planning process and started on first use
-(a plain subprocess of the same Python running `main`, with the same copy of the package:
+starts it at once in a worker process, one per planning process, started by `warm` (which
+`warmup.prepare_solvers` calls: the node's warm-up, the benchmarks; a plan never starts it,
+so a one-shot call pays nothing) and used for a robot once it has built that robot's
+models (a plain subprocess of the same Python running `main`, with the same copy of the package:
 not multiprocessing, whose spawned processes run the user's ``__main__`` again), so the
 two cores of a
 machine share the work. The worker serves one job after another; its answers come back
-as `concurrent.futures.Future` objects. Where the worker cannot run (one core, no
-subprocess, a crash) `submit_unbalanced` returns None and the pipeline solves J_unb
+as `concurrent.futures.Future` objects. Where the worker is not ready for the robot (not
+warmed, one core, a crash) `submit_unbalanced` returns None and the pipeline solves J_unb
 after the balanced plan, as before.
 
 The protocol: pickled ``(job id, arguments)`` on the worker's stdin, pickled
@@ -30,12 +32,14 @@ import threading
 
 # Set CBP_NO_WORKER=1 to keep every solve in the planning process (e.g. to profile it).
 DISABLE_ENV = 'CBP_NO_WORKER'
+_SERIALS = itertools.count()
 
 
 class Worker:
     """One worker process and the futures of its jobs."""
 
     def __init__(self):
+        self.serial = next(_SERIALS)
         self._lock = threading.Lock()
         self._jobs = {}
         self._ids = itertools.count()
@@ -109,14 +113,18 @@ class Worker:
 
 _WORKER = None
 _WORKER_LOCK = threading.Lock()
+# (worker serial, robot kind) pairs whose models and NLPs that worker has built
+_READY = set()
 
 
-def worker():
-    """Return the process's worker, started on first use (None where none can run)."""
+def worker(start=True):
+    """Return the process's worker, started if `start` (None where none runs or can)."""
     global _WORKER
     if os.environ.get(DISABLE_ENV) or (os.cpu_count() or 1) < 2:
         return None
     with _WORKER_LOCK:
+        if not start:
+            return _WORKER if _WORKER is not None and _WORKER.alive else None
         if _WORKER is None or not _WORKER.alive:
             try:
                 _WORKER = Worker()
@@ -137,9 +145,9 @@ def shutdown():
 atexit.register(shutdown)
 
 
-def submit(function, *args):
+def submit(function, *args, start=True):
     """Run ``function(*args)`` in the worker; return a Future, or None without a worker."""
-    current = worker()
+    current = worker(start)
     if current is None:
         return None
     try:
@@ -148,9 +156,24 @@ def submit(function, *args):
         return None
 
 
+def _kind(robot):
+    """What the worker's compiled code for `robot` depends on (`warmup.solver_kind`)."""
+    from ..indirect.margins import limit_kinds
+    return robot.n_cables, limit_kinds(robot)
+
+
+def ready(robot):
+    """Whether a running worker has built what the unbalanced solves of `robot` need."""
+    current = worker(start=False)
+    return current is not None and (current.serial, _kind(robot)) in _READY
+
+
 def submit_unbalanced(problem, deadline):
     """
     Start the unbalanced solve of `problem`'s task (all masses zero) in the worker.
+
+    Only in a worker that is `ready` for the robot: one still starting would answer too
+    late to help.
 
     Parameters
     ----------
@@ -165,13 +188,40 @@ def submit_unbalanced(problem, deadline):
         Its result is ``(status, objective)`` of the unbalanced plan.
 
     """
+    if not ready(problem.robot):
+        return None
     return submit(solve_unbalanced, problem.robot, problem.ends, problem.final_time,
-                  problem.options, float(deadline))
+                  problem.options, float(deadline), start=False)
 
 
 def warm(robot):
-    """Load `robot`'s models and build its fixed-mode coarse NLPs in the worker (async)."""
-    return submit(prepare_unbalanced, robot)
+    """
+    Start the worker if needed and build `robot`'s models and NLPs in it (asynchronously).
+
+    Returns
+    -------
+    Future or None
+        Done when the worker is `ready` for `robot` (None: no worker can run).
+
+    """
+    current = worker()
+    if current is None:
+        return None
+    key = (current.serial, _kind(robot))
+    if key in _READY:
+        done = Future()
+        done.set_result(True)
+        return done
+    try:
+        future = current.submit(prepare_unbalanced, robot)
+    except RuntimeError:
+        return None
+
+    def mark(job):
+        if not job.cancelled() and job.exception() is None:
+            _READY.add(key)
+    future.add_done_callback(mark)
+    return future
 
 
 # --- run in the worker -----------------------------------------------------------------
