@@ -78,7 +78,7 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     budget = Budget.of(options.time_budget)
     unbalanced = start_unbalanced(problem, budget, compare)
     try:
-        result = solve_plan(problem, budget)
+        result = solve_plan(problem, budget, unbalanced=unbalanced)
     except (ArithmeticError, np.linalg.LinAlgError) as error:
         result = numerical_failure(robot, ends.start, ends.goal, final_time, mode, mc, error)
     if result.status == 'approximate':
@@ -233,18 +233,19 @@ def _set_unbalanced(result, status, objective):
                       objective=float(objective) if success else float('nan'))
 
 
-def solve_plan(problem, budget, *, fastest=True):
+def solve_plan(problem, budget, *, fastest=True, unbalanced=None):
     """
     Solve one checked problem within the limits of its robot; return a PlanResult.
 
     `solve_extremal` finds an extremal within the limits; `check_optimality` then makes
     sure that it is a minimum worth reporting (and replaces it when it is not). `fastest`:
-    an infeasible request also gets its fastest feasible motion time.
+    an infeasible request also gets its fastest feasible motion time. `unbalanced`: the
+    worker's Future of the same task unbalanced (`start_unbalanced`), if any.
     """
     result = solve_extremal(problem, budget, fastest=fastest)
     if not result.success:
         return result
-    return check_optimality(result, problem, budget)
+    return check_optimality(result, problem, budget, unbalanced)
 
 
 def extremal_stages(problem):
@@ -299,7 +300,7 @@ def solve_extremal(problem, budget, *, fastest=True):
     return failure(failed, failed.status, failed.message, tried)
 
 
-def check_optimality(result, problem, budget):
+def check_optimality(result, problem, budget, unbalanced=None):
     """
     Check that a successful plan is a minimum, not only an extremal; keep the best found.
 
@@ -317,7 +318,8 @@ def check_optimality(result, problem, budget):
     - balanced mode: the fixed-mode optimum at the returned masses must not be lower (else
       the trajectory is not even a minimum for its own masses). It is solved from the
       coarse solution of the plan's basin (`fixed_check`), a start independent of the
-      plan's trajectory; a lower one restarts the balanced solve from it.
+      plan's trajectory; a lower one restarts the balanced solve from it. With every mass
+      zero it is the unbalanced task, whose optimum the worker (`unbalanced`) may have.
 
     The outcome is in ``result.optimality_check``: what was checked, the objectives found,
     and whether the answer was replaced. A balanced plan already within the objective
@@ -367,7 +369,7 @@ def check_optimality(result, problem, budget):
                        'note': 'no time left in the budget'})
     if balanced and not budget.spent():
         tolerance = h.minimality_tol * max(abs(best.objective), 1e-12)
-        fixed = fixed_check(best, problem, budget, coarse)
+        fixed = fixed_check(best, problem, budget, coarse, unbalanced)
         # no fixed-mode plan found (the budget ran out, or no convergence): not checked
         passed = bool(fixed.objective >= best.objective - tolerance) if fixed.success \
             else None
@@ -403,13 +405,15 @@ def own_basin(coarse, result, heuristics):
     return min(near, key=lambda s: s.objective) if near else None
 
 
-def fixed_check(best, problem, budget, coarse=None):
+def fixed_check(best, problem, budget, coarse=None, unbalanced=None):
     """
     Solve the fixed-mode problem at the masses of `best`, independently of its trajectory.
 
-    From the multi-start's coarse solution nearest those masses (its trajectory is the
-    direct method's, from the minimum-jerk guess), the fixed-mode indirect solve at the
-    plan's masses; when there is none or it fails, the whole pipeline in fixed mode.
+    With every mass zero that is the unbalanced task: the worker's answer (`unbalanced`,
+    the whole pipeline in fixed mode) if it comes within the budget. Otherwise, from the
+    multi-start's coarse solution nearest those masses (its trajectory is the direct
+    method's, from the minimum-jerk guess), the fixed-mode indirect solve at the plan's
+    masses; when there is none or it fails, the whole pipeline in fixed mode.
 
     Returns
     -------
@@ -418,6 +422,10 @@ def fixed_check(best, problem, budget, coarse=None):
 
     """
     fixed_problem = problem.fixed(best.counterweights)
+    if unbalanced is not None and not np.any(best.counterweights):
+        answer = unbalanced_answer(unbalanced, budget.deadline)
+        if answer is not None and answer[0] == 'success':
+            return _set_unbalanced(best, *answer)
     solutions = getattr(coarse, 'solutions', None) or []
     if solutions:
         mc = np.asarray(best.counterweights, dtype=float)

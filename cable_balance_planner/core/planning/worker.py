@@ -33,6 +33,8 @@ import threading
 # Set CBP_NO_WORKER=1 to keep every solve in the planning process (e.g. to profile it).
 DISABLE_ENV = 'CBP_NO_WORKER'
 _SERIALS = itertools.count()
+# The worker runs single-threaded unless these are set.
+THREAD_VARIABLES = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
 
 
 class Worker:
@@ -49,9 +51,11 @@ class Worker:
             sys.modules['cable_balance_planner'].__file__)))
         code = (f'import sys; sys.path.insert(0, {root!r}); '
                 f'from {__name__} import main; main({write_fd})')
+        # one core's worth: BLAS threads of its own would compete with the planning process
+        env = {**dict.fromkeys(THREAD_VARIABLES, '1'), **os.environ}
         self.process = subprocess.Popen(
             [sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-            pass_fds=(write_fd,), close_fds=True)
+            pass_fds=(write_fd,), close_fds=True, env=env)
         os.close(write_fd)
         self._answers = os.fdopen(read_fd, 'rb')
         self.alive = True
@@ -157,7 +161,7 @@ def submit(function, *args, start=True):
 
 
 def _kind(robot):
-    """What the worker's compiled code for `robot` depends on (`warmup.solver_kind`)."""
+    """Return what the worker's compiled code for `robot` depends on (`solver_kind`)."""
     from ..indirect.margins import limit_kinds
     return robot.n_cables, limit_kinds(robot)
 
