@@ -33,7 +33,10 @@ import threading
 # Set CBP_NO_WORKER=1 to keep every solve in the planning process (e.g. to profile it).
 DISABLE_ENV = 'CBP_NO_WORKER'
 _SERIALS = itertools.count()
-# The worker runs single-threaded unless these are set.
+# The worker runs at this niceness (it takes idle CPU only: a planning process that
+# serves goals comes first) ...
+WORKER_NICENESS = 10
+# ... and single-threaded unless these are set.
 THREAD_VARIABLES = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
 
 
@@ -258,6 +261,10 @@ def main(answer_fd):
     # Ctrl-C reaches the whole process group: the planning process decides, the worker
     # ends when its stdin closes
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:            # idle CPU only: the planning process (a node serving goals) comes first
+        os.nice(WORKER_NICENESS)
+    except OSError:
+        pass
     answers = os.fdopen(answer_fd, 'wb')
     jobs = sys.stdin.buffer
     os.dup2(2, 1)       # the native solvers' prints must not reach the protocol
