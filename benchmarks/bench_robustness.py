@@ -20,7 +20,10 @@ planned in both modes with the default options (time budget 2 s) and the default
 - with --verify, every balanced success is checked against that direct method multi-started
   in the masses (`DIRECT_STARTS`: its own least-squares start, none, half and all of
   counterweight_max): a success whose J exceeds the direct method's best by more than
-  `VERIFY_TOL` (relative) counts as a failure; the worst excess is printed;
+  `VERIFY_TOL` (relative) counts as a failure, unless the excess is within the plan's
+  objective floor (J - J_direct at most 1e-6 of the unbalanced minimum-jerk effort: the
+  tolerance to which balanced mode claims optimality, where both J are ~0 and a relative
+  excess means nothing); the worst excess beyond the floor is printed;
 - approximate: balanced mode's verified plan whose counterweights are not proven the best
   (printed with its certified gap and why); not counted as answered;
 - failed: any other status.
@@ -37,6 +40,8 @@ import os
 import sys
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core.planning.outcome import objective_floor
+from cable_balance_planner.core.planning.problem import build_problem, check_request, make_options
 from cable_balance_planner.core.planning.warmup import prepare_solvers
 import numpy as np
 
@@ -100,12 +105,24 @@ def direct_best(robot, a, b, tf):
     return best
 
 
+def objective_floor_of(robot, a, b, tf):
+    """Return the objective floor of the balanced task, (N m)^2 s (`outcome.objective_floor`)."""
+    ends, tf, _ = check_request(robot, a, b, tf, 'balanced', None, None)
+    return objective_floor(build_problem(robot, ends, tf, 'balanced', None, make_options({})))
+
+
 def verify_balanced(robot, a, b, tf, result):
-    """Return (J - J_direct) / J_direct of a balanced success (None: no direct solution)."""
+    """
+    Return (J - J_direct) / J_direct of a balanced success, and whether within the floor.
+
+    (None, False) when the direct method found no solution.
+    """
     best = direct_best(robot, a, b, tf)
     if best is None:
-        return None
-    return float((result.objective - best.objective) / max(best.objective, 1e-300))
+        return None, False
+    excess = result.objective - best.objective
+    return (float(excess / max(best.objective, 1e-300)),
+            bool(excess <= objective_floor_of(robot, a, b, tf)))
 
 
 def run_set(name, count, seed, verify, limits_off):
@@ -119,7 +136,8 @@ def run_set(name, count, seed, verify, limits_off):
     rows = []
     for mode in ('fixed', 'balanced'):
         times, counts, failures = [], {'success': 0, 'infeasible': 0, 'confirmed': 0,
-                                       'approximate': 0, 'failed': 0, 'verified': 0}, []
+                                       'approximate': 0, 'failed': 0, 'verified': 0,
+                                       'within_floor': 0}, []
         worst = None
         for k, (a, b, tf) in enumerate(tasks(anchors, count, seed, z_top)):
             result = plan(a, b, tf, mode=mode, robot=robot, compare=False)
@@ -127,9 +145,12 @@ def run_set(name, count, seed, verify, limits_off):
             if result.success:
                 counts['success'] += 1
                 if verify and mode == 'balanced':
-                    excess = verify_balanced(robot, a, b, tf, result)
+                    excess, floored = verify_balanced(robot, a, b, tf, result)
                     if excess is not None:
                         counts['verified'] += 1
+                        if excess > VERIFY_TOL and floored:
+                            counts['within_floor'] += 1
+                            excess = 0.0
                         if worst is None or excess > worst[0]:
                             worst = (excess, k, result.objective)
                         if excess > VERIFY_TOL:
@@ -166,7 +187,9 @@ def run_set(name, count, seed, verify, limits_off):
         if worst is not None:
             print(f'      verified {counts["verified"]} balanced successes against the '
                   f'direct method ({len(DIRECT_STARTS)} starts in the masses): worst J '
-                  f'excess {worst[0]:.2e} (task {worst[1]}, J {worst[2]:.6g})', flush=True)
+                  f'excess {worst[0]:.2e} (task {worst[1]}, J {worst[2]:.6g}); '
+                  f'{counts["within_floor"]} more than {VERIFY_TOL:g} above it but within '
+                  'the objective floor', flush=True)
         for k, tf, a, b, what in failures:
             print(f'      task {k}: {np.round(a, 4).tolist()} -> {np.round(b, 4).tolist()}, '
                   f'tf {tf:.4f} s: {what}', flush=True)

@@ -82,8 +82,9 @@ class Heuristics:
         balanced ones (J 1e-5-1e-2), more than the gaps between basins.
     basin_radius : float
         kg; a coarse solution whose masses are all within this of the plan's lies in the
-        plan's basin (coarse and fine optima of one basin differ by up to 0.1 kg; the
-        audit's distinct basins by 0.6-1.7 kg in at least one mass).
+        plan's basin (coarse and fine optima of one basin differ by up to 0.03 kg on the
+        paper tasks the direct method confirmed; one 0.1 kg apart was a plan 5 % above the
+        direct method's best; the audit's distinct basins differ by 0.6-1.7 kg).
     fixed_check_share : float
         Share of the budget left at the minimality checks of a balanced plan kept for the
         fixed-mode check after the coarse multi-start (one indirect solve from a coarse
@@ -124,7 +125,7 @@ class Heuristics:
     hard_motion_time: float = 2.0
     minimality_tol: float = 1e-5
     coarse_margin: float = 0.01
-    basin_radius: float = 0.25
+    basin_radius: float = 0.05
     fixed_check_share: float = 0.3
     objective_floor: float = 1e-6
     fastest_step: float = 2e-3
