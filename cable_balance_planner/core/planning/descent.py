@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from .moves import MoveSolver, totals
+from .moves import Move, MoveSolver, totals
 from .problem import Budget
 from .stages import resolve_fixed
 
@@ -42,7 +42,6 @@ class WarmMoveSolver(MoveSolver):
 
     def __init__(self, problem, budget, start):
         """Keep the problem and the first warm start; see the class docstring."""
-        from .moves import Move
         move = Move(tuple(problem.start), tuple(problem.goal), problem.final_time)
         super().__init__(problem.robot, [move], problem.options,
                          budget=max(budget.left(), 0.0))

@@ -396,24 +396,11 @@ def rebalance(fixed, problem, budget, free=None):
     `problem`: the balanced problem; `free`: the masses to free (default: all that are not
     at a bound); the others stay at their values.
     """
-    robot = problem.robot
-    balanced = replace(problem, mode='balanced', mc=None)
     mc = np.array(fixed.counterweights)
     if free is None:
-        free = (mc > 0.0) & (mc < robot.counterweight_max)
-    if fixed.constrained:
-        guess = SimpleNamespace(sol=SimpleNamespace(x=fixed.mesh, y=fixed.sol(fixed.mesh)),
-                                mc=mc, free=free)
-        result = solve_constrained(balanced, budget, fixed.objective, guess=guess)
-        return result if result.success else None
-    bvp = active_set(problem.system, problem.ends, fixed.mesh, fixed.sol(fixed.mesh), mc,
-                     free, problem.options, budget.deadline, balanced=True,
-                     mc_max=robot.counterweight_max)
-    result = result_of(bvp, balanced)
-    if not result.success:
-        return None
-    check = dense_check(result)
-    return with_check(result, check) if check.feasible else None
+        free = (mc > 0.0) & (mc < problem.robot.counterweight_max)
+    return solve_from_plan(fixed, replace(problem, mode='balanced', mc=None), budget, mc,
+                           free)
 
 
 def resolve_fixed(previous, problem, budget, mc):
@@ -423,18 +410,27 @@ def resolve_fixed(previous, problem, budget, mc):
     The warm solve of a descent in the masses (`descent.WarmMoveSolver`): it follows the
     extremal of `previous` as the masses change. The answer keeps every limit.
     """
-    fixed_problem = problem.fixed(mc)
-    free = np.zeros(np.size(mc), bool)
-    if previous.constrained:
-        guess = SimpleNamespace(sol=SimpleNamespace(x=previous.mesh,
-                                                    y=previous.sol(previous.mesh)),
-                                mc=np.asarray(mc, dtype=float), free=free)
-        result = solve_constrained(fixed_problem, budget, previous.objective, guess=guess)
+    return solve_from_plan(previous, problem.fixed(mc), budget, mc, np.zeros(np.size(mc), bool))
+
+
+def solve_from_plan(plan, problem, budget, mc, free):
+    """
+    Solve `problem` (its mode) from the trajectory of `plan`; None if it fails or breaks a limit.
+
+    `mc`: the start masses, `free`: those the solve may change (balanced mode). A plan solved
+    with the limits in the control law starts the constrained solve; otherwise the
+    active-set BVP runs, and its answer is checked densely.
+    """
+    mc = np.asarray(mc, dtype=float)
+    if plan.constrained:
+        guess = SimpleNamespace(sol=SimpleNamespace(x=plan.mesh, y=plan.sol(plan.mesh)),
+                                mc=mc, free=free)
+        result = solve_constrained(problem, budget, plan.objective, guess=guess)
         return result if result.success else None
-    bvp = active_set(problem.system, problem.ends, previous.mesh, previous.sol(previous.mesh),
-                     np.asarray(mc, dtype=float), free, problem.options, budget.deadline,
-                     balanced=False, mc_max=problem.robot.counterweight_max)
-    result = result_of(bvp, fixed_problem)
+    bvp = active_set(problem.system, problem.ends, plan.mesh, plan.sol(plan.mesh), mc, free,
+                     problem.options, budget.deadline, balanced=problem.balanced,
+                     mc_max=problem.robot.counterweight_max)
+    result = result_of(bvp, problem)
     if not result.success:
         return None
     check = dense_check(result)
