@@ -3,11 +3,12 @@ Balanced mode finds the best basin of J(mc), not the nearest one.
 
 The audit's tasks (paper robot, default limits): the plan's J was 13 and 1.8 times the
 best J that an independent direct method multi-started in the masses found, with lighter
-masses; the project's own fixed mode at the better masses reproduces the lower value. The
-minimality check's coarse direct solve, multi-started from light to heavy masses, now
-ranks the basins and the plan is solved in the best one. Both answer within the default
-2 s budget on an idle machine (0.8 s and 1.9 s here under load); the tests give 5 s so
-that a busy machine does not turn the first into an honest 'approximate'.
+masses; the project's own fixed mode at the better masses reproduces the lower value. A
+fast move near the anchor plane of the robustness benchmark had 2.4 times the best J, at
+heavier masses. The minimality check's coarse direct solve, multi-started from light to
+heavy masses, now ranks the basins and the plan is solved in the best one. All answer
+within the default 2 s budget on an idle machine (0.8 s, 1.9 s under load, and 1.1 s);
+the tests give 5 s so that a busy machine does not turn one into an honest 'approximate'.
 """
 
 from cable_balance_planner import plan
@@ -21,6 +22,10 @@ TASKS = {
                 (1.220, 4.101, 3.885)),
     'audit-2': ((-0.0258, 0.1654, 0.5547), (-0.1752, 0.2351, 1.3344), 2.1146, 0.095100,
                 (3.984, 2.529, 4.479)),
+    # a fast move answered from the coarse direct solve (seeded robustness task 15, paper
+    # set, seed 7): the coarse solve's basin was J 0.0486 at (6.86, 4.90, 4.96) kg
+    'coarse-15': ((0.1585, -0.063, 1.331), (-0.5034, -0.1429, 1.3099), 1.5733, 0.0205465,
+                  (4.016, 2.234, 2.801)),
 }
 
 

@@ -70,7 +70,9 @@ class Heuristics:
         many as the end effector has degrees of freedom.
     hard_motion_time : float
         s. Minimality checks run for more than three cables or motions slower than this,
-        where the extremals found from the minimum-jerk guess are known not to be minima.
+        where the extremals found from the minimum-jerk guess are known not to be minima
+        (and for ends near the anchor plane, or plans found from the coarse direct solve:
+        `pipeline.needs_check`).
     minimality_tol : float
         Relative margin of the checks: a fixed-mode J lower than the balanced one by more
         than this shows a better minimum (two solves of one extremal at the default tol
@@ -195,6 +197,17 @@ class Problem:
     def slow(self):
         """Return whether the motion is slower than ``heuristics.slow_motion_time``."""
         return self.final_time > self.heuristics.slow_motion_time
+
+    @property
+    def near_anchor_plane(self):
+        """Whether an end is within ``heuristics.near_anchor_plane`` of the lowest anchor."""
+        z_top = float(np.min(self.robot.P[:, 2]))
+        return max(self.start[2], self.goal[2]) > z_top - self.heuristics.near_anchor_plane
+
+    @property
+    def poor_guess(self):
+        """Whether the minimum-jerk guess is known to be poor: slow, or near the anchors."""
+        return self.slow or self.near_anchor_plane
 
     def fixed(self, mc):
         """Return the same problem with the masses held at `mc` (mode 'fixed')."""

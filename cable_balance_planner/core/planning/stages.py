@@ -109,9 +109,7 @@ class Progress:
 def unconstrained(problem, budget, progress):
     """Stage 1: the unconstrained optimum from the minimum-jerk guess, with a budget share."""
     robot, h = problem.robot, problem.heuristics
-    z_top = float(np.min(robot.P[:, 2]))
-    hard = problem.slow or max(problem.start[2], problem.goal[2]) > z_top - h.near_anchor_plane
-    share = budget.share(h.hard_fast_path_share if hard else h.fast_path_share)
+    share = budget.share(h.hard_fast_path_share if problem.poor_guess else h.fast_path_share)
     bvp = solve_balancing(problem.system, problem.model, problem.ends, problem.final_time,
                           problem.options, mc_fixed=problem.mc, mc_max=robot.counterweight_max,
                           deadline=share.deadline)
