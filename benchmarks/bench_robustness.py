@@ -18,12 +18,16 @@ planned in both modes with the default options (time budget 2 s) and the default
   independent direct method of test/direct_reference.py is asked too (confirmed when it
   finds no feasible motion either);
 - with --verify, every balanced success is checked against that direct method multi-started
-  in the masses (`DIRECT_STARTS`: its own least-squares start, none, half and all of
-  counterweight_max): a success whose J exceeds the direct method's best by more than
-  `VERIFY_TOL` (relative) counts as a failure, unless the excess is within the plan's
-  objective floor (J - J_direct at most 1e-6 of the unbalanced minimum-jerk effort: the
-  tolerance to which balanced mode claims optimality, where both J are ~0 and a relative
-  excess means nothing); the worst excess beyond the floor is printed;
+  in the masses (`DIRECT_STARTS`: its own start, the best of a coarse screen from the
+  least-squares masses, 1 kg and none; then none and heavy masses on every cable, the
+  heavy value being counterweight_max, or where that is unbounded (the default) twice the
+  largest mass of the first solve and at least the end-effector mass): a success whose J
+  exceeds the direct method's best by more than `VERIFY_TOL` (relative) counts as a
+  failure, unless the excess is within the plan's objective floor (J - J_direct at most
+  1e-6 of the unbalanced minimum-jerk effort: the tolerance to which balanced mode claims
+  optimality, where both J are ~0 and a relative excess means nothing); the worst excess
+  beyond the floor is printed, and for each such failure the excess as a fraction of the
+  unbalanced optimum J_unb (the scale of the certified gap J / J_unb);
 - approximate: balanced mode's verified plan whose counterweights are not proven the best
   (printed with its certified gap and why); not counted as answered;
 - failed: any other status.
@@ -69,9 +73,9 @@ def tasks(anchors, count, seed, z_top):
         yield ends[0], ends[1], float(np.exp(rng.uniform(np.log(0.2), np.log(30.0))))
 
 
-# Start masses of the verifying direct method, as fractions of counterweight_max (None:
-# its own start, the bounded least-squares masses of the minimum-jerk move).
-DIRECT_STARTS = (None, 0.0, 0.5, 1.0)
+# Start masses of the verifying direct method, as fractions of the heavy value (None: its
+# own start, screened from the least-squares masses of the minimum-jerk move, 1 kg and 0).
+DIRECT_STARTS = (None, 0.0, 1.0)
 # A balanced success may exceed the direct method's best J by this much (relative).
 VERIFY_TOL = 1e-3
 
@@ -95,14 +99,23 @@ def direct_feasible(robot, a, b, tf, mode):
 
 def direct_best(robot, a, b, tf):
     """Return the lowest balanced J of the direct method over `DIRECT_STARTS` (or None)."""
-    best = None
+    best, heavy = None, robot.counterweight_max
     for share in DIRECT_STARTS:
-        mc0 = None if share is None else np.full(robot.n_cables,
-                                                 share * robot.counterweight_max)
+        mc0 = None if share is None else np.full(robot.n_cables, share * heavy)
         sol = direct(robot, a, b, tf, 'balanced', mc0)
         if sol.success and (best is None or sol.objective < best.objective):
             best = sol
+        if not math.isfinite(heavy):
+            # unbounded masses: heavy is twice the first solve's largest mass (>= m)
+            first = np.max(sol.counterweights) if sol.success else robot.mass
+            heavy = max(2.0 * float(first), robot.mass)
     return best
+
+
+def unbalanced_optimum(robot, a, b, tf):
+    """Return J_unb of the task (a fixed-mode plan with every mass zero, 30 s; or None)."""
+    result = plan(a, b, tf, mode='fixed', robot=robot, compare=False, time_budget=30.0)
+    return result.objective if result.success else None
 
 
 def objective_floor_of(robot, a, b, tf):
@@ -156,9 +169,13 @@ def run_set(name, count, seed, verify, limits_off):
                         if excess > VERIFY_TOL:
                             counts['success'] -= 1
                             counts['failed'] += 1
+                            J_unb = unbalanced_optimum(robot, a, b, tf)
+                            scale = ('' if not J_unb else
+                                     f' ({excess * result.objective / (1.0 + excess) / J_unb:.1e} '
+                                     'of J_unb)')
                             failures.append((k, tf, a, b, f'success with J '
                                              f'{result.objective:.6g}, {excess:.2e} above '
-                                             "the direct method's best"))
+                                             f"the direct method's best{scale}"))
             elif result.status == 'infeasible':
                 counts['infeasible'] += 1
                 if verify and not direct_feasible(robot, a, b, tf, mode):

@@ -4,7 +4,8 @@ The worker process that solves J_unb on the second core while balanced mode solv
 What a user relies on: the unbalanced effort (and the certified gap) of a balanced plan
 is the project's own fixed-mode optimum of the task, whichever process solved it; a
 script without a ``__main__`` guard is not run a second time; the worker goes when its
-planning process goes, even killed; a dead worker costs an answer nothing.
+planning process goes, even killed; a dead worker costs an answer nothing; a balanced
+request that verified no plan in its budget gets the worker's unbalanced plan.
 """
 
 import os
@@ -13,11 +14,16 @@ import subprocess
 import sys
 import textwrap
 import time
+from types import SimpleNamespace
 
 from cable_balance_planner import plan
 from cable_balance_planner.core.model.robot import paper_robot
-from cable_balance_planner.core.planning import worker
+from cable_balance_planner.core.planning import pipeline, worker
 from cable_balance_planner.core.planning.pipeline import unbalanced_answer
+from cable_balance_planner.core.planning.problem import (Budget, build_problem, check_request,
+                                                         Heuristics, make_options)
+from cable_balance_planner.core.result import PlanResult
+import numpy as np
 import pytest
 
 # A slow balanced move (tf > 2 s: the gap is wanted even without compare).
@@ -145,6 +151,46 @@ def test_the_worker_ends_with_its_process(tmp_path, how):
 def test_the_answer_does_not_wait_past_the_deadline():
     future = worker.submit(time.sleep, 3.0)
     t0 = time.perf_counter()
-    assert unbalanced_answer(future, t0 + 0.2) == ('time_budget', None)
+    assert unbalanced_answer(future, t0 + 0.2) == ('time_budget', None, None)
     assert time.perf_counter() - t0 < 2.5
     future.result(timeout=30)       # the worker is free again for the next tests
+
+
+def test_a_balanced_request_without_a_verified_plan_gets_the_unbalanced_optimum():
+    """The anytime answer is a plan: the worker's unbalanced optimum, gap 1, 'approximate'."""
+    robot = paper_robot()
+    assert worker.warm(robot).result(timeout=120) is True
+    start, goal, tf = TASK
+    ends, tf, _ = check_request(robot, start, goal, tf, 'balanced', None, None)
+    problem = build_problem(robot, ends, tf, 'balanced', None, make_options({}))
+    future = worker.submit_unbalanced(problem, time.perf_counter() + 30.0)
+    assert future is not None
+    failed = PlanResult(success=False, status='time_budget', message='no convergence within '
+                        'the time budget', mode='balanced', start=problem.start,
+                        goal=problem.goal, final_time=tf, robot=robot, counterweights=None)
+    budget = Budget.of(2.0)
+    answer = pipeline.unbalanced_fallback(failed, problem, Budget(time.perf_counter() + 30.0),
+                                          future)    # waits for the answer, not the deadline
+    assert answer.status == 'approximate' and not answer.success and answer.has_plan
+    assert answer.mode == 'balanced' and not np.any(answer.counterweights)
+    assert 'every counterweight zero' in answer.message
+    fixed = plan(start, goal, tf, mode='fixed', compare=False, time_budget=10.0)
+    assert answer.objective == pytest.approx(fixed.objective, rel=1e-8)
+    # a plan of this process: it samples, and ends at rest at the goal
+    end = answer.sample(3)
+    np.testing.assert_allclose(end.X[:, -1], goal, atol=1e-6)
+    np.testing.assert_allclose(end.X_dot[:, -1], 0.0, atol=1e-6)
+    pipeline.certify(answer, problem, budget, future)
+    assert answer.balance_gap == pytest.approx(1.0, rel=1e-12)
+    assert answer.status == 'approximate'
+
+
+def test_no_fallback_without_the_workers_plan():
+    failed = PlanResult(success=False, status='time_budget', message='no convergence',
+                        mode='balanced', start=np.zeros(3), goal=np.zeros(3), final_time=1.0,
+                        robot=paper_robot(), counterweights=None)
+    job = worker.submit(time.sleep, 3.0)      # not the answer by the deadline
+    problem = SimpleNamespace(heuristics=Heuristics(), options=make_options({'time_budget': 0.5}))
+    assert pipeline.unbalanced_fallback(failed, problem, Budget(time.perf_counter()),
+                                        job) is failed
+    job.result(timeout=30)

@@ -81,6 +81,8 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
         result = solve_plan(problem, budget, unbalanced=unbalanced)
     except (ArithmeticError, np.linalg.LinAlgError) as error:
         result = numerical_failure(robot, ends.start, ends.goal, final_time, mode, mc, error)
+    if unbalanced is not None and not result.has_plan and result.status != 'infeasible':
+        result = unbalanced_fallback(result, problem, budget, unbalanced)
     if result.status == 'approximate':
         certify(result, problem, budget, unbalanced)
     elif compare and result.success:
@@ -110,17 +112,40 @@ def start_unbalanced(problem, budget, compare):
 
 def unbalanced_answer(future, deadline):
     """
-    Wait until `deadline` for the worker's ``(status, objective)`` of the unbalanced task.
+    Wait until `deadline` for the worker's ``(status, objective, plan)`` of the unbalanced task.
 
-    Returns ``('time_budget', None)`` if it is not there by then, None if the worker
+    Returns ``('time_budget', None, None)`` if it is not there by then, None if the worker
     failed (the caller then solves the task itself).
     """
     try:
         return future.result(timeout=max(0.0, deadline - time.perf_counter()))
     except TimeoutError:
-        return 'time_budget', None
+        return 'time_budget', None, None
     except RuntimeError:
         return None
+
+
+def unbalanced_fallback(failed, problem, budget, unbalanced):
+    """
+    Answer a balanced request that found no verified plan with the unbalanced optimum.
+
+    The anytime answer must be a plan: where no stage verified one within the budget
+    (on slow moves the fixed-mode solve at the coarse masses may not finish), the
+    worker's optimum of the same task with every counterweight zero (`unbalanced`, started
+    with the plan) is one, 'approximate' with the certified gap 1 (it is J_unb itself).
+    It may come ``heuristics.gap_share`` of the budget past the deadline, as the gap of
+    `certify` does; without it, `failed` stays the answer.
+    """
+    h = problem.heuristics
+    deadline = max(budget.deadline,
+                   time.perf_counter() + h.gap_share * problem.options.time_budget)
+    answer = unbalanced_answer(unbalanced, deadline)
+    if answer is None or answer[2] is None:
+        return failed
+    found = answer[2]
+    found._system = problem.system      # the worker's own compiled system did not pickle
+    return approximate(found, f'no balanced plan was verified ({failed.message}); this is '
+                              'the optimum with every counterweight zero')
 
 
 def approximate(result, why):
@@ -193,8 +218,8 @@ def compare_unbalanced(result, options, deadline=None, problem=None, unbalanced=
     Returns
     -------
     PlanResult
-        The unbalanced plan (`result` itself if it is one; from the worker, a result with
-        its status and objective only).
+        The unbalanced plan (`result` itself if it is one; from the worker, its plan, or
+        where that solve failed a result with its status only).
 
     """
     if result.mode == 'fixed' and not np.any(result.counterweights):
@@ -206,7 +231,10 @@ def compare_unbalanced(result, options, deadline=None, problem=None, unbalanced=
         deadline = time.perf_counter() + options.time_budget
     answer = None if unbalanced is None else unbalanced_answer(unbalanced, deadline)
     if answer is not None:
-        return _set_unbalanced(result, *answer)
+        reference = _set_unbalanced(result, *answer)
+        if reference.sol is not None and problem is not None:
+            reference._system = problem.system  # the worker's compiled system did not pickle
+        return reference
     if problem is None:
         ends, _, _ = check_request(robot, result.start, result.goal, result.final_time,
                                    'fixed', None, getattr(result, 'start_velocity', None))
@@ -217,7 +245,7 @@ def compare_unbalanced(result, options, deadline=None, problem=None, unbalanced=
     return reference
 
 
-def _set_unbalanced(result, status, objective):
+def _set_unbalanced(result, status, objective, plan=None):
     """Record the unbalanced solve's outcome in `result`; return it as a PlanResult."""
     result.unbalanced_status = status
     success = status == 'success' and objective is not None
@@ -225,6 +253,8 @@ def _set_unbalanced(result, status, objective):
         result.objective_unbalanced = float(objective)
         if result.mode == 'balanced' and objective > 0.0:
             result.balance_gap = float(result.objective / objective)
+    if plan is not None:
+        return plan
     return PlanResult(success=success, status=status, message=f'the unbalanced solve: '
                       f'{status}', mode='fixed', start=result.start, goal=result.goal,
                       final_time=result.final_time, robot=result.robot,

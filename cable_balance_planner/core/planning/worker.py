@@ -192,7 +192,9 @@ def submit_unbalanced(problem, deadline):
     Returns
     -------
     Future or None
-        Its result is ``(status, objective)`` of the unbalanced plan.
+        Its result is ``(status, objective, plan)`` of the unbalanced solve: `plan` the
+        PlanResult when it succeeded, without its compiled system (``_system`` None:
+        attach the planning process's own), else None.
 
     """
     if not ready(problem.robot):
@@ -234,15 +236,19 @@ def warm(robot):
 # --- run in the worker -----------------------------------------------------------------
 
 def solve_unbalanced(robot, ends, final_time, options, deadline):
-    """Return (status, objective) of the task with every counterweight zero."""
+    """Return (status, objective, plan) of the task with every counterweight zero."""
+    from dataclasses import replace
     import numpy as np
     from .pipeline import solve_plan
     from .problem import Budget, build_problem
     problem = build_problem(robot, ends, final_time, 'fixed', np.zeros(robot.n_cables),
                             options)
     result = solve_plan(problem, Budget(deadline), fastest=False)
-    objective = float(result.objective) if result.success else None
-    return result.status, objective
+    if not result.success:
+        return result.status, None, None
+    # what pickles: no compiled system (thread-local state), no coarse solution
+    plan = replace(result, _system=None, coarse_solution=None, _dense=None)
+    return result.status, float(result.objective), plan
 
 
 def prepare_unbalanced(robot):
