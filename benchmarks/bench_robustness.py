@@ -21,8 +21,9 @@ planned in both modes with the default options (time budget 2 s) and the default
   in the masses (`DIRECT_STARTS`: its own start, the best of a coarse screen from the
   least-squares masses, 1 kg and none; then none and heavy masses on every cable, the
   heavy value being counterweight_max, or where that is unbounded (the default) twice the
-  largest mass of the first solve and at least the end-effector mass): a success whose J
-  exceeds the direct method's best by more than `VERIFY_TOL` (relative) counts as a
+  largest mass of the first solve and at least the end-effector mass; the extra starts
+  get `EXTRA_START_ITERATIONS` IPOPT iterations; a line per task as it is verified): a
+  success whose J exceeds the direct method's best by more than `VERIFY_TOL` (relative) counts as a
   failure, unless the excess is within the plan's objective floor (J - J_direct at most
   1e-6 of the unbalanced minimum-jerk effort: the tolerance to which balanced mode claims
   optimality, where both J are ~0 and a relative excess means nothing); the worst excess
@@ -80,7 +81,12 @@ DIRECT_STARTS = (None, 0.0, 1.0)
 VERIFY_TOL = 1e-3
 
 
-def direct(robot, a, b, tf, mode, initial_counterweights=None):
+# IPOPT iterations of the extra starts (the first has the default 3000): on slow moves a
+# start far from any minimum can grind for 20 minutes; one that needs more is dropped.
+EXTRA_START_ITERATIONS = 300
+
+
+def direct(robot, a, b, tf, mode, initial_counterweights=None, max_iter=3000):
     """Solve the task by the independent direct method with the robot's limits."""
     return ref.solve_direct(robot.P, robot.mass, robot.pulley_radius, robot.pulley_inertia,
                             robot.damping, robot.gravity, a, b, tf,
@@ -89,7 +95,8 @@ def direct(robot, a, b, tf, mode, initial_counterweights=None):
                             initial_counterweights=initial_counterweights,
                             min_tension=robot.min_tension, max_tension=robot.max_tension,
                             max_torque=np.array(robot.max_torque),
-                            min_height=robot.min_height, n_intervals=60, tol=1e-8)
+                            min_height=robot.min_height, n_intervals=60, tol=1e-8,
+                            max_iter=max_iter)
 
 
 def direct_feasible(robot, a, b, tf, mode):
@@ -102,7 +109,8 @@ def direct_best(robot, a, b, tf):
     best, heavy = None, robot.counterweight_max
     for share in DIRECT_STARTS:
         mc0 = None if share is None else np.full(robot.n_cables, share * heavy)
-        sol = direct(robot, a, b, tf, 'balanced', mc0)
+        sol = direct(robot, a, b, tf, 'balanced', mc0,
+                     max_iter=3000 if share is None else EXTRA_START_ITERATIONS)
         if sol.success and (best is None or sol.objective < best.objective):
             best = sol
         if not math.isfinite(heavy):
@@ -159,6 +167,10 @@ def run_set(name, count, seed, verify, limits_off):
                 counts['success'] += 1
                 if verify and mode == 'balanced':
                     excess, floored = verify_balanced(robot, a, b, tf, result)
+                    print(f'      verified task {k} (tf {tf:.2f} s, J {result.objective:.6g}): '
+                          + ('no direct solution' if excess is None else
+                             f'excess {excess:.2e}{" (within the floor)" if floored else ""}'),
+                          flush=True)
                     if excess is not None:
                         counts['verified'] += 1
                         if excess > VERIFY_TOL and floored:

@@ -80,14 +80,16 @@ def main():
     parser.add_argument('--tasks', type=int, default=40)
     parser.add_argument('--seed', type=int, default=11)
     parser.add_argument('--budget', type=float, default=2.0, help='s (the default)')
-    parser.add_argument('--long-budget', type=float, default=30.0, help='s')
+    parser.add_argument('--long-budget', type=float, default=30.0,
+                        help='s (0: skip the long run; J_unb of a missing gap then with 30 s)')
     args = parser.parse_args()
     robot = RobotParameters()
     prepare_solvers(robot)
     items = list(tasks(robot, args.tasks, args.seed))
     print(f'# paper robot, default limits, seed {args.seed}, tf 10-30 s', flush=True)
     for budget in (args.budget, args.long_budget):
-        run(robot, items, budget, args.long_budget)
+        if budget > 0.0:        # --long-budget 0: the default budget alone
+            run(robot, items, budget, args.long_budget or 30.0)
 
 
 if __name__ == '__main__':
