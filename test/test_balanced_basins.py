@@ -12,6 +12,9 @@ the tests give 5 s so that a busy machine does not turn one into an honest 'appr
 """
 
 from cable_balance_planner import plan
+from cable_balance_planner.core.planning import pipeline, stages
+from cable_balance_planner.core.planning.problem import (Budget, build_problem, check_request,
+                                                         make_options)
 import numpy as np
 import pytest
 
@@ -42,3 +45,35 @@ def test_the_better_basin_of_the_masses_is_found(name):
     fixed = plan(start, goal, tf, mode='fixed', counterweights=result.counterweights,
                  compare=False, time_budget=20.0)
     assert fixed.success and fixed.objective >= result.objective * (1.0 - 1e-5)
+
+
+def test_an_unfinished_better_basin_still_gives_its_verified_plan(monkeypatch):
+    """
+    Where the plan of a better basin does not finish, its verified plan is the answer.
+
+    The globalisation from the better coarse basin is cut after the fixed-mode plan at its
+    coarse masses (the stages that release the masses never finish, as on slow moves in
+    2 s); that plan is optimal for its masses and far below the poor basin's, so it is the
+    anytime answer: 'approximate', its masses near the better basin's.
+    """
+    start, goal, tf, J_best, mc_best = TASKS['audit-1']
+    poor = plan(start, goal, tf, mode='fixed', counterweights=(0.546, 2.650, 2.449),
+                compare=False, time_budget=BUDGET)
+    assert poor.success and poor.objective > 0.2, poor.message
+    poor.mode = 'balanced'
+    robot = poor.robot
+    ends, tf, _ = check_request(robot, start, goal, tf, 'balanced', None, None)
+    problem = build_problem(robot, ends, tf, 'balanced', None, make_options({}))
+    monkeypatch.setattr(stages, 'GLOBALISATION',
+                        (stages.coarse_direct, stages.fixed_at_coarse_masses))
+    answer = pipeline.check_optimality(poor, problem, Budget.of(BUDGET))
+    monkeypatch.undo()
+    assert answer.status == 'approximate' and answer.has_plan, answer.message
+    assert 'fixed-mode optimum at masses' in answer.message
+    assert answer.optimality_check['replaced']
+    assert answer.objective < 0.5 * poor.objective
+    np.testing.assert_allclose(answer.counterweights, mc_best, atol=0.3)
+    # optimal for its own masses: the fixed mode there agrees
+    fixed = plan(start, goal, tf, mode='fixed', counterweights=answer.counterweights,
+                 compare=False, time_budget=20.0)
+    assert fixed.success and abs(fixed.objective / answer.objective - 1.0) < 1e-5

@@ -389,13 +389,21 @@ def check_optimality(result, problem, budget, unbalanced=None):
                        'passed': passed,
                        **({} if coarse.success else {'note': coarse.message[:120]})})
         if passed is False:
-            best = _better(best, stages.globalise(problem, budget, coarse=coarse,
-                                                  fastest=False, solve=solve_extremal), h)
+            progress = stages.Progress(fastest=False, solve=solve_extremal, coarse=coarse)
+            best = _better(best, stages.globalise(problem, budget, progress=progress), h)
             if best is result:
                 unproven.append(f'the coarse direct solve found a lower J '
                                 f'({coarse.objective:.4g} at counterweights '
                                 f'{np.round(coarse.mc, 3).tolist()} kg), whose plan was not '
                                 'solved within the budget')
+                # the best plan verified in that basin (the fixed-mode plan at its coarse
+                # masses, or the descent's best point) is the better anytime answer
+                partial = _better(best, progress.verified, h) if balanced else best
+                if partial is not best:
+                    best = partial
+                    unproven[-1] += (f'; the answer is the fixed-mode optimum at masses '
+                                     f'{np.round(best.counterweights, 3).tolist()} kg of '
+                                     'that basin')
     else:
         checks.append({'check': 'coarse direct solve', 'passed': None,
                        'note': 'no time left in the budget'})

@@ -261,9 +261,14 @@ def run_stages(stages, problem, budget, progress):
     return None
 
 
-def globalise(problem, budget, coarse=None, fastest=True, tried=None, solve=None):
+def globalise(problem, budget, coarse=None, fastest=True, tried=None, solve=None,
+              progress=None):
     """
     Solve from a coarse direct solution (`coarse`, or solved here), or prove infeasibility.
+
+    `progress`: a `Progress` to run in, instead of a new one from the other arguments;
+    where no stage gives the answer its ``verified`` is the best plan the stages verified
+    (balanced mode: optimal for its masses, which are not proven the best).
 
     Returns
     -------
@@ -271,8 +276,9 @@ def globalise(problem, budget, coarse=None, fastest=True, tried=None, solve=None
         None when the coarse solve failed too (or no time is left).
 
     """
-    progress = Progress(fastest=fastest, solve=solve, coarse=coarse,
-                        tried=tried if tried is not None else [])
+    if progress is None:
+        progress = Progress(fastest=fastest, solve=solve, coarse=coarse,
+                            tried=tried if tried is not None else [])
     return run_stages(GLOBALISATION, problem, budget, progress)
 
 
