@@ -255,6 +255,9 @@ def main(args=None):
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:   # noqa: B902 - rclpy's RCLError: a tick that raced the shutdown
+        if rclpy.ok():  # (its publish found the context invalid); anything else is a bug
+            raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -335,9 +335,9 @@ def check_optimality(result, problem, budget, unbalanced=None):
     Check that a successful plan is a minimum, not only an extremal; keep the best found.
 
     The indirect method finds extremals. Where several are known to exist (more than three
-    cables, motions slower than ``heuristics.hard_motion_time``, ends near the anchor plane
-    and plans found from the coarse direct solve, `needs_check`: J(mc) has several basins
-    there), two independent checks run before ``success``:
+    cables, motions slower than ``heuristics.hard_motion_time``, and balanced plans with an
+    end near the anchor plane or found from the coarse direct solve, `needs_check`: J(mc)
+    has several basins there), two independent checks run before ``success``:
 
     - the coarse direct solve (in balanced mode multi-started in the masses, from light to
       heavy, and from the plan's own masses: `stages.coarse_multistart`) must not find a
@@ -362,9 +362,9 @@ def check_optimality(result, problem, budget, unbalanced=None):
     if not needs_check(result, problem):
         result.optimality_check = {'level': 'extremal', 'checks': [], 'replaced': False,
                                    'note': 'minimality checks run for n > 3 cables, '
-                                           f'tf > {h.hard_motion_time:g} s, an end near '
-                                           'the anchor plane, or a plan found from the '
-                                           'coarse direct solve'}
+                                           f'tf > {h.hard_motion_time:g} s, and balanced '
+                                           'plans with an end near the anchor plane or '
+                                           'found from the coarse direct solve'}
         return result
     best, checks, unproven, coarse = result, [], [], None
     balanced = result.mode == 'balanced'
@@ -437,17 +437,19 @@ def needs_check(result, problem):
     Whether `result` needs the minimality checks of `check_optimality`.
 
     Yes for more than three cables and for motions slower than
-    ``heuristics.hard_motion_time``; and for a faster three-cable move where the minimum-
-    jerk guess is known to be poor (an end near the anchor plane: `Problem.poor_guess`) or
-    the plan was found from the coarse direct solve (``result.coarse_solution`` set): the
-    extremal found is the one nearest the least-squares masses of the guess. Seeded paper
-    task 15 (tf 1.57 s, both ends within 0.2 m of the anchor plane) had J 0.0486 at masses
-    (6.86, 4.90, 4.96) kg, whether from the fast path or the coarse solve, where
-    (4.02, 2.23, 2.80) kg give 0.0205.
+    ``heuristics.hard_motion_time``; and in balanced mode for a faster three-cable move
+    with an end near the anchor plane (`Problem.near_anchor_plane`, where the minimum-jerk
+    guess is known to be poor) or a plan found from the coarse direct solve
+    (``result.coarse_solution`` set): the extremal found is the one nearest the
+    least-squares masses of the guess. Seeded paper task 15 (tf 1.57 s, both ends within
+    0.2 m of the anchor plane) had J 0.0486 at masses (6.86, 4.90, 4.96) kg, whether from
+    the fast path or the coarse solve, where (4.02, 2.23, 2.80) kg give 0.0205.
     """
     h = problem.heuristics
-    return (problem.robot.n_cables > 3 or result.final_time > h.hard_motion_time
-            or problem.near_anchor_plane or result.coarse_solution is not None)
+    if problem.robot.n_cables > 3 or result.final_time > h.hard_motion_time:
+        return True
+    return result.mode == 'balanced' and (problem.near_anchor_plane
+                                          or result.coarse_solution is not None)
 
 
 def own_basin(coarse, result, heuristics):

@@ -71,8 +71,8 @@ class Heuristics:
     hard_motion_time : float
         s. Minimality checks run for more than three cables or motions slower than this,
         where the extremals found from the minimum-jerk guess are known not to be minima
-        (and for ends near the anchor plane, or plans found from the coarse direct solve:
-        `pipeline.needs_check`).
+        (and in balanced mode for ends near the anchor plane, or plans found from the
+        coarse direct solve: `pipeline.needs_check`).
     minimality_tol : float
         Relative margin of the checks: a fixed-mode J lower than the balanced one by more
         than this shows a better minimum (two solves of one extremal at the default tol
