@@ -4,7 +4,7 @@ Robustness of the planner on seeded random tasks, with the default limits (issue
 Run from the repository root::
 
     .venv/bin/python benchmarks/bench_robustness.py [--paper 300] [--four 100] [--six 100]
-        [--seed 7] [--verify] [--limits-off]
+        [--seed 7] [--verify] [--limits-off] [--skip K] [--mode fixed|balanced|both]
 
 Task sets (reproducible from the seed): the paper robot with start and goal anywhere in the
 anchors' hull shrunk by 10 % and z from 0.3 m to 1.45 m (the anchors are at 1.5 m), a
@@ -146,8 +146,8 @@ def verify_balanced(robot, a, b, tf, result):
             bool(excess <= objective_floor_of(robot, a, b, tf)))
 
 
-def run_set(name, count, seed, verify, limits_off):
-    """Plan one task set in both modes; print its summary; return the rows."""
+def run_set(name, count, seed, verify, limits_off, skip=0, modes=('fixed', 'balanced')):
+    """Plan one task set in `modes` (tasks `skip` to `count` - 1); print its summary."""
     anchors, z_top = SETS[name]
     robot = RobotParameters(anchors=anchors)
     if limits_off:
@@ -155,12 +155,14 @@ def run_set(name, count, seed, verify, limits_off):
     prepare_solvers(robot)      # the compiled models and every coarse NLP: no build is timed
     plan(*next(tasks(anchors, 1, seed, z_top)), robot=robot, compare=False)   # warm-up
     rows = []
-    for mode in ('fixed', 'balanced'):
+    for mode in modes:
         times, counts, failures = [], {'success': 0, 'infeasible': 0, 'confirmed': 0,
                                        'approximate': 0, 'failed': 0, 'verified': 0,
                                        'within_floor': 0}, []
         worst = None
         for k, (a, b, tf) in enumerate(tasks(anchors, count, seed, z_top)):
+            if k < skip:
+                continue
             result = plan(a, b, tf, mode=mode, robot=robot, compare=False)
             times.append(result.solve_time_ms)
             if result.success:
@@ -208,10 +210,11 @@ def run_set(name, count, seed, verify, limits_off):
                                         else counts['infeasible'])
         q = np.percentile(times, [50, 99])
         confirmed = f' ({counts["confirmed"]} confirmed)' if verify else ''
-        print(f'{name:5s} {mode:8s} {count} tasks: {counts["success"]} success, '
+        planned = count - skip
+        print(f'{name:5s} {mode:8s} {planned} tasks: {counts["success"]} success, '
               f'{counts["infeasible"]} infeasible{confirmed}, {counts["approximate"]} '
               f'approximate, {counts["failed"]} failed; '
-              f'answered {100.0 * answered / count:.1f} %; solve ms median {q[0]:.0f}, '
+              f'answered {100.0 * answered / planned:.1f} %; solve ms median {q[0]:.0f}, '
               f'p99 {q[1]:.0f}', flush=True)
         if worst is not None:
             print(f'      verified {counts["verified"]} balanced successes against the '
@@ -238,11 +241,15 @@ def main():
                              'with the direct method')
     parser.add_argument('--limits-off', action='store_true',
                         help='plan the unconstrained problem (the fast path alone)')
+    parser.add_argument('--skip', type=int, default=0,
+                        help='start at task SKIP of each set (to resume a long --verify run)')
+    parser.add_argument('--mode', choices=('fixed', 'balanced', 'both'), default='both')
     args = parser.parse_args()
+    modes = ('fixed', 'balanced') if args.mode == 'both' else (args.mode,)
     for name in SETS:
         count = getattr(args, name)
-        if count > 0:
-            run_set(name, count, args.seed, args.verify, args.limits_off)
+        if count > args.skip:
+            run_set(name, count, args.seed, args.verify, args.limits_off, args.skip, modes)
 
 
 if __name__ == '__main__':
