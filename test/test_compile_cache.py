@@ -29,12 +29,17 @@ print(f.class_name(), float(np.sum(np.array(f(np.full(15, 0.3), np.ones(3), np.o
 TIMEOUT = 1800.0        # s: a build on a loaded machine (the waits end when it is done)
 
 
+def _default_sigint():
+    """Give the build the default SIGINT (a suite started in the background ignores it)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_build(cache):
     """Start a process that builds into `cache`; its output goes to pipes."""
     env = dict(os.environ, CABLE_BALANCE_PLANNER_CACHE=str(cache))
     env.pop('CABLE_BALANCE_PLANNER_JIT', None)
     return subprocess.Popen([sys.executable, '-c', BUILD], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
 
 
 def temporary_folders(cache):
