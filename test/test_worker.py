@@ -190,7 +190,8 @@ def test_no_fallback_without_the_workers_plan():
                         mode='balanced', start=np.zeros(3), goal=np.zeros(3), final_time=1.0,
                         robot=paper_robot(), counterweights=None)
     job = worker.submit(time.sleep, 3.0)      # not the answer by the deadline
-    problem = SimpleNamespace(heuristics=Heuristics(), options=make_options({'time_budget': 0.5}))
+    problem = SimpleNamespace(heuristics=Heuristics(), options=make_options({'time_budget': 0.5}),
+                              system=None)
     assert pipeline.unbalanced_fallback(failed, problem, Budget(time.perf_counter()),
                                         job) is failed
     job.result(timeout=30)

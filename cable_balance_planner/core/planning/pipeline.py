@@ -110,19 +110,23 @@ def start_unbalanced(problem, budget, compare):
         problem, budget.deadline + h.gap_share * problem.options.time_budget)
 
 
-def unbalanced_answer(future, deadline):
+def unbalanced_answer(future, deadline, system=None):
     """
     Wait until `deadline` for the worker's ``(status, objective, plan)`` of the unbalanced task.
 
     Returns ``('time_budget', None, None)`` if it is not there by then, None if the worker
-    failed (the caller then solves the task itself).
+    failed (the caller then solves the task itself). `system`: the planning process's
+    compiled system, attached to the plan (the worker's own does not pickle).
     """
     try:
-        return future.result(timeout=max(0.0, deadline - time.perf_counter()))
+        answer = future.result(timeout=max(0.0, deadline - time.perf_counter()))
     except TimeoutError:
         return 'time_budget', None, None
     except RuntimeError:
         return None
+    if answer[2] is not None and system is not None:
+        answer[2]._system = system
+    return answer
 
 
 def unbalanced_fallback(failed, problem, budget, unbalanced):
@@ -139,13 +143,11 @@ def unbalanced_fallback(failed, problem, budget, unbalanced):
     h = problem.heuristics
     deadline = max(budget.deadline,
                    time.perf_counter() + h.gap_share * problem.options.time_budget)
-    answer = unbalanced_answer(unbalanced, deadline)
+    answer = unbalanced_answer(unbalanced, deadline, problem.system)
     if answer is None or answer[2] is None:
         return failed
-    found = answer[2]
-    found._system = problem.system      # the worker's own compiled system did not pickle
-    return approximate(found, f'no balanced plan was verified ({failed.message}); this is '
-                              'the optimum with every counterweight zero')
+    return approximate(answer[2], f'no balanced plan was verified ({failed.message}); '
+                                  'this is the optimum with every counterweight zero')
 
 
 def approximate(result, why):
@@ -229,12 +231,10 @@ def compare_unbalanced(result, options, deadline=None, problem=None, unbalanced=
     robot = result.robot
     if deadline is None:
         deadline = time.perf_counter() + options.time_budget
-    answer = None if unbalanced is None else unbalanced_answer(unbalanced, deadline)
+    answer = None if unbalanced is None else unbalanced_answer(
+        unbalanced, deadline, None if problem is None else problem.system)
     if answer is not None:
-        reference = _set_unbalanced(result, *answer)
-        if reference.sol is not None and problem is not None:
-            reference._system = problem.system  # the worker's compiled system did not pickle
-        return reference
+        return _set_unbalanced(result, *answer)
     if problem is None:
         ends, _, _ = check_request(robot, result.start, result.goal, result.final_time,
                                    'fixed', None, getattr(result, 'start_velocity', None))
