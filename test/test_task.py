@@ -7,11 +7,14 @@ re-solved totals for the gradient -sum mu_k(tf_k), and `plan` itself for one-mov
 """
 
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 import math
 import multiprocessing
+import pickle
 
 from cable_balance_planner import plan, plan_task
 from cable_balance_planner.core.model.robot import paper_robot
+from cable_balance_planner.core.planning.moves import Move, solve_move
 from cable_balance_planner.core.planning.task import task_summary
 from direct_task_reference import solve_direct_task
 import numpy as np
@@ -173,6 +176,18 @@ def test_process_pool_gives_the_serial_result(balanced):
     assert_allclose(pooled.moves[0].evaluate(t).tau, serial.moves[0].evaluate(t).tau,
                     atol=1e-9)
 
+
+
+def test_a_move_with_an_active_limit_crosses_a_process_boundary_with_its_law():
+    """A pickled move (a pool's answer) evaluates with the control law of its limits."""
+    start, goal, tf = (-0.2, -0.1, 0.6), (0.3, 0.2, 1.2), 1.0
+    robot = replace(paper_robot(), max_torque=0.9)      # active on two cables
+    move = solve_move(robot, Move(start, goal, tf), 'fixed', None, {'time_budget': 30.0})
+    assert move.success and move.active_limits, move.message
+    arrived = pickle.loads(pickle.dumps(move))
+    t = np.linspace(0.0, tf, 201)
+    assert np.max(np.abs(arrived.evaluate(t).tau)) <= 0.9 + 1e-6
+    assert_allclose(arrived.evaluate(t).tau, move.evaluate(t).tau, atol=1e-9)
 
 def test_dask_executor(balanced):
     distributed = pytest.importorskip('dask.distributed')

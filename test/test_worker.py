@@ -8,6 +8,7 @@ planning process goes, even killed; a dead worker costs an answer nothing; a bal
 request that verified no plan in its budget gets the worker's unbalanced plan.
 """
 
+from dataclasses import replace
 import os
 import signal
 import subprocess
@@ -195,3 +196,23 @@ def test_no_fallback_without_the_workers_plan():
     assert pipeline.unbalanced_fallback(failed, problem, Budget(time.perf_counter()),
                                         job) is failed
     job.result(timeout=30)
+
+
+def test_the_workers_plan_keeps_the_control_law_of_its_limits():
+    """Torques of the worker's plan where a limit is active: its own law, not the free one."""
+    start, goal, tf = (-0.2, -0.1, 0.6), (0.3, 0.2, 1.2), 1.0
+    free = plan(start, goal, tf, mode='fixed', compare=False)
+    peak = float(np.max(np.abs(free.sample(201).tau)))
+    robot = replace(paper_robot(), max_torque=0.8 * peak)     # active on two cables
+    assert worker.warm(robot).result(timeout=300) is True
+    ends, tf, _ = check_request(robot, start, goal, tf, 'balanced', None, None)
+    problem = build_problem(robot, ends, tf, 'balanced', None, make_options({}))
+    status, objective, answer = worker.submit_unbalanced(
+        problem, time.perf_counter() + 60.0).result(timeout=120)
+    assert status == 'success' and answer is not None
+    here = plan(start, goal, tf, mode='fixed', robot=robot, compare=False, time_budget=60.0)
+    assert here.success and here.active_limits, here.message
+    assert objective == pytest.approx(here.objective, rel=1e-8)
+    theirs, ours = answer.sample(201), here.sample(201)
+    assert np.max(np.abs(theirs.tau)) <= 0.8 * peak + 1e-6
+    np.testing.assert_allclose(theirs.tau, ours.tau, atol=1e-6)

@@ -149,6 +149,7 @@ class ConstrainedSystem:
         self.weight, self.delta = float(weight), float(delta)
         self.delta_state = float(delta if delta_state is None else delta_state)
         self.exact = bool(exact)
+        self.final_time = float(final_time)
         finite_tau = np.isfinite(robot.tau_max)
         finite_v = np.isfinite(robot.v_max)
         lim = limit_vector(robot, self.weight, self.delta, self.delta_state, final_time)
@@ -174,6 +175,14 @@ class ConstrainedSystem:
         self._warm = {}     # number of nodes -> torques, active set of the last call
         # number of nodes -> y, mc, the law and f of the last call (least recent first)
         self._last = OrderedDict()
+
+    def __reduce__(self):
+        """
+        Pickle as the constructor's arguments (a plan solved in the worker process keeps its
+        control law): the compiled functions are loaded again where it arrives.
+        """
+        return _constrained_system, (self.robot, self.weight, self.delta, self.delta_state,
+                                     self.exact, self.final_time)
 
     def _args(self, y, tau, lam, mc):
         return y, tau, lam, column(mc), self.theta, self.lim
@@ -377,3 +386,9 @@ class ConstrainedSystem:
         """X_ddot, tau, L, L_dot, L_ddot, beta, T at states y, as `CanonicalSystem`."""
         tau, lam, _, _, _ = self._law(y, mc)
         return tuple(self._fns['trajectory'].columns(*self._args(y, tau.T, lam.T, mc)))
+
+
+def _constrained_system(robot, weight, delta, delta_state, exact, final_time):
+    """Rebuild a pickled `ConstrainedSystem` (its keyword arguments by position)."""
+    return ConstrainedSystem(robot, weight, delta, delta_state, exact=exact,
+                             final_time=final_time)

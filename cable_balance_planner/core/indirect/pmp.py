@@ -170,6 +170,10 @@ class CanonicalSystem:
         self.theta = robot_theta(robot)
         self._fns = _batched_functions(robot.n_cables)
 
+    def __reduce__(self):
+        """Pickle as the robot: the compiled functions are loaded again where it arrives."""
+        return CanonicalSystem, (self.robot,)
+
     def fun(self, y, mc):
         """f(y, mc), ndarray shape (n_y, m), eqs. (24)-(26)."""
         return self._fns['f'].columns(y, column(mc), self.theta)[0]

@@ -9,7 +9,7 @@ job's budget never reaches past it.
 """
 
 from concurrent.futures import Executor, Future
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 import math
 import time
 
@@ -17,7 +17,6 @@ import numpy as np
 
 from .pipeline import plan
 from .ranges import MAX_MOTION_TIME
-from ..indirect.pmp import CanonicalSystem
 from ..result import PlanResult
 
 # A job with less time than this left before the task's deadline is not started, s.
@@ -51,8 +50,9 @@ def solve_move(robot, move, mode, counterweights, options):
     Plan one move through `pipeline.plan`; the work item of the executors.
 
     Its arguments and its result are plain picklable data (robot parameters, tuples, a
-    dict of solver options; a PlanResult without its compiled system, see `attach`), so
-    any executor can run it in another process or on another machine.
+    dict of solver options; a PlanResult, whose compiled system pickles as its arguments
+    and is rebuilt where it arrives, with the control law of the limits it was solved
+    with), so any executor can run it in another process or on another machine.
 
     Parameters
     ----------
@@ -70,19 +70,10 @@ def solve_move(robot, move, mode, counterweights, options):
     Returns
     -------
     PlanResult
-        Detached: ``attach`` it before evaluating its trajectory.
 
     """
-    result = plan(move.start, move.goal, move.final_time, mode=mode,
-                  counterweights=counterweights, robot=robot, compare=False, **options)
-    return replace(result, _system=None)
-
-
-def attach(result):
-    """Give a PlanResult that crossed a process boundary its compiled system back."""
-    if result._system is None:
-        result._system = CanonicalSystem(result.robot)
-    return result
+    return plan(move.start, move.goal, move.final_time, mode=mode,
+                counterweights=counterweights, robot=robot, compare=False, **options)
 
 
 class MoveSolver:
@@ -161,7 +152,7 @@ class MoveSolver:
 
     def gather(self, futures, stage=''):
         """Wait for submitted jobs; return their results, attached, in order."""
-        results = [attach(f.result()) for f in futures]
+        results = [f.result() for f in futures]
         self.solves += len(futures)
         self.rounds += 1
         if self.progress is not None:

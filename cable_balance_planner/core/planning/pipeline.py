@@ -110,23 +110,19 @@ def start_unbalanced(problem, budget, compare):
         problem, budget.deadline + h.gap_share * problem.options.time_budget)
 
 
-def unbalanced_answer(future, deadline, system=None):
+def unbalanced_answer(future, deadline):
     """
     Wait until `deadline` for the worker's ``(status, objective, plan)`` of the unbalanced task.
 
     Returns ``('time_budget', None, None)`` if it is not there by then, None if the worker
-    failed (the caller then solves the task itself). `system`: the planning process's
-    compiled system, attached to the plan (the worker's own does not pickle).
+    failed (the caller then solves the task itself).
     """
     try:
-        answer = future.result(timeout=max(0.0, deadline - time.perf_counter()))
+        return future.result(timeout=max(0.0, deadline - time.perf_counter()))
     except TimeoutError:
         return 'time_budget', None, None
     except RuntimeError:
         return None
-    if answer[2] is not None and system is not None:
-        answer[2]._system = system
-    return answer
 
 
 def unbalanced_fallback(failed, problem, budget, unbalanced):
@@ -143,7 +139,7 @@ def unbalanced_fallback(failed, problem, budget, unbalanced):
     h = problem.heuristics
     deadline = max(budget.deadline,
                    time.perf_counter() + h.gap_share * problem.options.time_budget)
-    answer = unbalanced_answer(unbalanced, deadline, problem.system)
+    answer = unbalanced_answer(unbalanced, deadline)
     if answer is None or answer[2] is None:
         return failed
     return approximate(answer[2], f'no balanced plan was verified ({failed.message}); '
@@ -231,8 +227,7 @@ def compare_unbalanced(result, options, deadline=None, problem=None, unbalanced=
     robot = result.robot
     if deadline is None:
         deadline = time.perf_counter() + options.time_budget
-    answer = None if unbalanced is None else unbalanced_answer(
-        unbalanced, deadline, None if problem is None else problem.system)
+    answer = None if unbalanced is None else unbalanced_answer(unbalanced, deadline)
     if answer is not None:
         return _set_unbalanced(result, *answer)
     if problem is None:

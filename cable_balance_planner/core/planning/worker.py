@@ -193,8 +193,8 @@ def submit_unbalanced(problem, deadline):
     -------
     Future or None
         Its result is ``(status, objective, plan)`` of the unbalanced solve: `plan` the
-        PlanResult when it succeeded, without its compiled system (``_system`` None:
-        attach the planning process's own), else None.
+        PlanResult when it succeeded (its system, with the control law of the limits it
+        was solved with, is rebuilt in the planning process), else None.
 
     """
     if not ready(problem.robot):
@@ -246,8 +246,9 @@ def solve_unbalanced(robot, ends, final_time, options, deadline):
     result = solve_plan(problem, Budget(deadline), fastest=False)
     if not result.success:
         return result.status, None, None
-    # what pickles: no compiled system (thread-local state), no coarse solution
-    plan = replace(result, _system=None, coarse_solution=None, _dense=None)
+    # its system pickles as its arguments (the control law of its limits, rebuilt where
+    # it arrives); the coarse solution and the dense samples stay here
+    plan = replace(result, coarse_solution=None, _dense=None)
     return result.status, float(result.objective), plan
 
 
