@@ -177,7 +177,6 @@ def test_process_pool_gives_the_serial_result(balanced):
                     atol=1e-9)
 
 
-
 def test_a_move_with_an_active_limit_crosses_a_process_boundary_with_its_law():
     """A pickled move (a pool's answer) evaluates with the control law of its limits."""
     start, goal, tf = (-0.2, -0.1, 0.6), (0.3, 0.2, 1.2), 1.0
@@ -188,6 +187,7 @@ def test_a_move_with_an_active_limit_crosses_a_process_boundary_with_its_law():
     t = np.linspace(0.0, tf, 201)
     assert np.max(np.abs(arrived.evaluate(t).tau)) <= 0.9 + 1e-6
     assert_allclose(arrived.evaluate(t).tau, move.evaluate(t).tau, atol=1e-9)
+
 
 def test_dask_executor(balanced):
     distributed = pytest.importorskip('dask.distributed')

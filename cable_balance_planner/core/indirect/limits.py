@@ -178,8 +178,9 @@ class ConstrainedSystem:
 
     def __reduce__(self):
         """
-        Pickle as the constructor's arguments (a plan solved in the worker process keeps its
-        control law): the compiled functions are loaded again where it arrives.
+        Pickle as the constructor's arguments: the compiled functions load where it arrives.
+
+        A plan solved in another process (the worker, a pool) keeps its control law.
         """
         return _constrained_system, (self.robot, self.weight, self.delta, self.delta_state,
                                      self.exact, self.final_time)
