@@ -52,6 +52,7 @@ import numpy as np
 from .request import lowered_guess, minimum_jerk_guess, Request
 from .solution import CoarseSolution, FastestTime
 from .transcription import build_nlp, cached_solver, trapezoid_weights
+from ..deadline import expired
 from ..indirect.guess import best_counterweights, minimum_jerk
 
 
@@ -91,7 +92,7 @@ class _Run:
 
 def _run(task, key, x0, p, bounds, deadline, max_iter, tol, warm=False):
     """Call IPOPT on structure `key` from x0 (`warm`: near a solution); return a _Run."""
-    if deadline is not None and time.perf_counter() >= deadline:
+    if deadline is not None and expired(deadline):
         return _Run(x0, np.zeros(build_nlp(*key)[0].n_g), math.nan, 'time_limit', 0, p)
     solver, callback, lock = cached_solver(key, float(tol), bool(warm))
     lbx, ubx, lbg, ubg = bounds

@@ -10,11 +10,11 @@ parameters or bounds (`request.Request.bounds`).
 
 from functools import lru_cache
 import threading
-import time
 
 import casadi as ca
 import numpy as np
 
+from ..deadline import expired
 from ..model.dynamics import cable_jacobian, cable_tensions, generalized_force, symbolic_robot
 
 
@@ -170,7 +170,7 @@ class _StopCallback(ca.Callback):
     def eval(self, arg):  # noqa: A003 (the name CasADi calls)
         # called once per iteration, the first time at the starting point
         self.count += 1
-        if self.deadline is not None and time.perf_counter() > self.deadline:
+        if self.deadline is not None and expired(self.deadline):
             self.reason = 'time_limit'
         elif self.max_iter is not None and self.count > self.max_iter:
             self.reason = 'Maximum_Iterations_Exceeded'

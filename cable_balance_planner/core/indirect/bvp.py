@@ -11,13 +11,13 @@ Failures are reported as a status word and a message, never raised.
 
 from dataclasses import dataclass
 import os
-import time
 
 import numpy as np
 from scipy.integrate import solve_bvp
 from scipy.interpolate import PPoly
 
 from .pmp import N_CORE
+from ..deadline import expired
 
 # Smallest row scale of the co-states and mu (state_scale).
 SCALE_FLOOR = 1e-6
@@ -208,7 +208,7 @@ def solve_fixed_set(system, ends, t, y, mc, free, options, deadline, max_nodes=N
         return out
 
     def check_deadline():
-        if time.perf_counter() > deadline:
+        if expired(deadline):
             raise _BudgetExceeded
 
     def fun(x, y, p=None):

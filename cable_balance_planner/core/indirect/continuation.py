@@ -17,6 +17,7 @@ from .exact import solve_exact, state_limits_hold
 from .guess import best_counterweights, initial_guess, reference_motion, rescale_time
 from .limits import ConstrainedSystem
 from .pmp import N_CORE
+from ..deadline import expired
 from ..result import objective
 
 # Mesh limit of each attempt before the last: a solve that needs more nodes than this has
@@ -132,9 +133,9 @@ def solve_balancing(system, model, ends, final_time, options, *, mc_fixed=None,
             result.iterations = iterations
             return result
         first = first or result
-        if time.perf_counter() > deadline:
+        if expired(deadline):
             break
-    if time.perf_counter() > deadline and first.status != 'time_budget':
+    if expired(deadline) and first.status != 'time_budget':
         first.status = 'time_budget'
         first.message = budget_message(options, f' (first attempt: {first.message})')
     first.iterations = iterations

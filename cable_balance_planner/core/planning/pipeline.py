@@ -77,8 +77,9 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
     # the budget starts once the compiled model is loaded (its one-time build excluded)
     budget = Budget.of(options.time_budget)
     unbalanced = start_unbalanced(problem, budget, compare)
+    alternative = start_alternative(problem, budget)
     try:
-        result = solve_plan(problem, budget, unbalanced=unbalanced)
+        result = solve_plan(problem, budget, unbalanced=unbalanced, alternative=alternative)
     except (ArithmeticError, np.linalg.LinAlgError) as error:
         result = numerical_failure(robot, ends.start, ends.goal, final_time, mode, mc, error)
     if unbalanced is not None and not result.has_plan and result.status != 'infeasible':
@@ -108,6 +109,55 @@ def start_unbalanced(problem, budget, compare):
         return None
     return worker.submit_unbalanced(
         problem, budget.deadline + h.gap_share * problem.options.time_budget)
+
+
+def start_alternative(problem, budget):
+    """
+    Start a second path for a slow balanced move on the second core (or None).
+
+    On moves slower than ``heuristics.slow_motion_time`` whether the fixed-mode solve at
+    the coarse masses converges (and with it whether a balanced plan is found in the
+    budget) depends on the coarse solve's resolution. The worker runs the globalisation
+    at ``heuristics.alternative_coarse_intervals`` after the unbalanced solve, until the
+    deadline less ``heuristics.alternative_margin`` of the budget, so that its answer is
+    back by the deadline (`worker.solve_alternative`); `with_alternative` takes its plan
+    where it is better.
+    """
+    if problem.mode != 'balanced' or not problem.slow or problem.mc is not None \
+            or problem.robot.counterweight_max <= 0.0:
+        return None
+    h = problem.heuristics
+    return worker.submit_alternative(
+        problem, budget.deadline - h.alternative_margin * problem.options.time_budget)
+
+
+def with_alternative(result, problem, budget, alternative):
+    """
+    Return the better of the pipeline's `result` and the second path's plan.
+
+    A `result` without a plan waits for the second path until the deadline; a success
+    takes it only if it is already there. The second path's plan replaces `result` where
+    `result` has none or a higher J (by ``heuristics.minimality_tol``): a balanced plan
+    as it is (its minimality checks follow), its best verified plan as 'approximate'.
+    """
+    if result.status == 'infeasible':
+        return result
+    wait = budget.deadline if not result.success else time.perf_counter()
+    try:
+        answer = alternative.result(timeout=max(0.0, wait - time.perf_counter()))
+    except (TimeoutError, RuntimeError):
+        return result
+    if answer is None:
+        return result
+    kind, other = answer
+    if result.has_plan and not (
+            other.objective < result.objective * (1.0 - problem.heuristics.minimality_tol)):
+        return result
+    if kind == 'success':
+        return other
+    return approximate(other, 'the time budget ended before the masses were released from '
+                       'the coarse ones (on the second core, '
+                       f'{problem.heuristics.alternative_coarse_intervals} intervals)')
 
 
 def unbalanced_answer(future, deadline):
@@ -258,16 +308,19 @@ def _set_unbalanced(result, status, objective, plan=None):
                       objective=float(objective) if success else float('nan'))
 
 
-def solve_plan(problem, budget, *, fastest=True, unbalanced=None):
+def solve_plan(problem, budget, *, fastest=True, unbalanced=None, alternative=None):
     """
     Solve one checked problem within the limits of its robot; return a PlanResult.
 
     `solve_extremal` finds an extremal within the limits; `check_optimality` then makes
     sure that it is a minimum worth reporting (and replaces it when it is not). `fastest`:
     an infeasible request also gets its fastest feasible motion time. `unbalanced`: the
-    worker's Future of the same task unbalanced (`start_unbalanced`), if any.
+    worker's Future of the same task unbalanced (`start_unbalanced`), if any;
+    `alternative`: its Future of the second path (`start_alternative`), if any.
     """
     result = solve_extremal(problem, budget, fastest=fastest)
+    if alternative is not None:
+        result = with_alternative(result, problem, budget, alternative)
     if not result.success:
         return result
     return check_optimality(result, problem, budget, unbalanced)

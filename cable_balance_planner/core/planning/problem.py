@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from .ranges import MAX_COUNTERWEIGHT, MAX_MOTION_TIME
+from ..deadline import expired, left as time_left
 from ..indirect.bvp import SolverOptions
 from ..indirect.limit_library import load_law
 from ..indirect.limits import ConstrainedSystem
@@ -53,6 +54,15 @@ class Heuristics:
         heavy counterweights swing several times (on slow paper-robot tasks 21 of 23
         balanced plans instead of 19; in fixed mode 60 intervals cost more than they help:
         13 of 15 slow four- and six-cable plans instead of 15).
+    alternative_coarse_intervals : int
+        Intervals of the coarse direct solve of the second path that slow balanced moves
+        get on the second core (`pipeline.start_alternative`). Which slow tasks the
+        fixed-mode solve at the coarse masses fails on depends on the resolution: of the
+        40 tasks of the slow-move benchmark, 2 get no balanced plan in 2 s at 60 intervals,
+        2 others at 90.
+    alternative_margin : float
+        Share of the time budget by which that second path ends before the deadline: its
+        answer must be back (unpickled) by then.
     small_violation : float
         The barrier continuation starts from the unconstrained optimum when its worst
         violation is at most this fraction of the limit's scale (m g for tensions, the
@@ -120,6 +130,8 @@ class Heuristics:
     near_anchor_plane: float = 0.2
     coarse_intervals: int = 30
     slow_coarse_intervals: int = 60
+    alternative_coarse_intervals: int = 90
+    alternative_margin: float = 0.05
     small_violation: float = 0.2
     barrier_share: float = 0.5
     rebalance_share: float = 0.8
@@ -243,12 +255,12 @@ class Budget:
         return cls(time.perf_counter() + seconds)
 
     def left(self):
-        """Return the seconds remaining, negative once spent."""
-        return self.deadline - time.perf_counter()
+        """Return the seconds remaining, negative once spent (0 if stopped early)."""
+        return time_left(self.deadline)
 
     def spent(self):
-        """Return True once the deadline has passed."""
-        return time.perf_counter() >= self.deadline
+        """Return True once the deadline has passed (or the solves were stopped early)."""
+        return expired(self.deadline)
 
     def share(self, fraction):
         """Return a sub-budget: that `fraction` of the time left (extending it stays local)."""

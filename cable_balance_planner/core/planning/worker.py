@@ -1,5 +1,5 @@
 """
-The unbalanced solve on the second core: J_unb while the balanced solve runs.
+The second core's jobs: J_unb, and a second path for slow balanced moves.
 
 Every balanced plan reports J_unb, the optimum of the same task with all counterweights
 zero (`objective_unbalanced`, and the certified gap ``balance_gap`` = J / J_unb of an
@@ -16,6 +16,10 @@ as `concurrent.futures.Future` objects. Where the worker is not ready for the ro
 warmed, one core, a crash) `submit_unbalanced` returns None and the pipeline solves J_unb
 after the balanced plan, as before.
 
+A slow balanced move also gets a second path after its J_unb (`submit_alternative`: the
+globalisation at another coarse resolution, `pipeline.start_alternative`). It is of low
+priority: a job that comes while it runs ends it at once (`deadline.stop_when`).
+
 The protocol: pickled ``(job id, arguments)`` on the worker's stdin, pickled
 ``(job id, ('ok', value) or ('error', text))`` on a pipe of its own (the native solvers'
 prints go to its stderr).
@@ -23,12 +27,16 @@ prints go to its stderr).
 
 import atexit
 from concurrent.futures import Future
+from contextlib import nullcontext
 import itertools
 import os
 import pickle
+import queue
 import subprocess
 import sys
 import threading
+
+from ..deadline import stop_when
 
 # Set CBP_NO_WORKER=1 to keep every solve in the planning process (e.g. to profile it).
 DISABLE_ENV = 'CBP_NO_WORKER'
@@ -120,7 +128,8 @@ class Worker:
 
 _WORKER = None
 _WORKER_LOCK = threading.Lock()
-# (worker serial, robot kind) pairs whose models and NLPs that worker has built
+# (worker serial, robot kind) pairs whose models and NLPs that worker has built (and with
+# 'alternative' added: the second path's NLP too)
 _READY = set()
 
 
@@ -203,6 +212,28 @@ def submit_unbalanced(problem, deadline):
                   problem.options, float(deadline), start=False)
 
 
+def submit_alternative(problem, deadline):
+    """
+    Start the second path of a slow balanced move in the worker (`solve_alternative`).
+
+    Only in a worker that is `ready` for it: its coarse NLP is built after the unbalanced
+    solve's (`warm`).
+
+    Returns
+    -------
+    Future or None
+        Its result is None or ``(kind, plan)``: 'success' for a balanced plan of the
+        globalisation, 'verified' for its best plan within the limits and optimal for its
+        masses (the anytime answer).
+
+    """
+    current = worker(start=False)
+    if current is None or (current.serial, _kind(problem.robot), 'alternative') not in _READY:
+        return None
+    return submit(solve_alternative, problem.robot, problem.ends, problem.final_time,
+                  problem.options, float(deadline), start=False)
+
+
 def warm(robot):
     """
     Start the worker if needed and build `robot`'s models and NLPs in it (asynchronously).
@@ -226,10 +257,15 @@ def warm(robot):
     except RuntimeError:
         return None
 
-    def mark(job):
+    def mark(job, key=key):
         if not job.cancelled() and job.exception() is None:
             _READY.add(key)
     future.add_done_callback(mark)
+    try:        # then the second path's NLP (a few seconds more, after `future`)
+        later = current.submit(prepare_alternative, robot)
+        later.add_done_callback(lambda job: mark(job, (*key, 'alternative')))
+    except RuntimeError:
+        pass
     return future
 
 
@@ -252,6 +288,39 @@ def solve_unbalanced(robot, ends, final_time, options, deadline):
     return result.status, float(result.objective), plan
 
 
+def solve_alternative(robot, ends, final_time, options, deadline):
+    """
+    Run the globalisation of a balanced move at ``alternative_coarse_intervals``.
+
+    Returns None, or ``(kind, plan)`` (see `submit_alternative`), the plan without its
+    coarse solution and dense samples.
+    """
+    from dataclasses import replace
+    from . import stages
+    from .pipeline import solve_extremal
+    from .problem import Budget, build_problem
+    problem = build_problem(robot, ends, final_time, 'balanced', None, options)
+    h = problem.heuristics
+    problem = replace(problem, heuristics=replace(
+        h, slow_coarse_intervals=h.alternative_coarse_intervals))
+    progress = stages.Progress(fastest=False, solve=solve_extremal)
+    answer = stages.run_stages(stages.GLOBALISATION, problem, Budget(deadline), progress)
+    kind = 'success'
+    if answer is None or not answer.success:
+        answer, kind = progress.verified, 'verified'
+    if answer is None:
+        return None
+    return kind, replace(answer, coarse_solution=None, _dense=None)
+
+
+def prepare_alternative(robot):
+    """Build the coarse NLP of `solve_alternative` for `robot`; return True."""
+    from .problem import Heuristics
+    from .stages import prepare_coarse
+    prepare_coarse(robot, Heuristics().alternative_coarse_intervals)
+    return True
+
+
 def prepare_unbalanced(robot):
     """Build what the unbalanced solves of `robot` need; return True."""
     from .problem import Heuristics, load_models
@@ -259,6 +328,21 @@ def prepare_unbalanced(robot):
     load_models(robot)
     prepare_coarse(robot, Heuristics().coarse_intervals)
     return True
+
+
+def _receive(jobs, waiting):
+    """Put the jobs read from `jobs` into the queue `waiting`; None when it closes."""
+    while True:
+        try:
+            waiting.put(pickle.load(jobs))
+        except (EOFError, OSError, pickle.UnpicklingError):
+            waiting.put(None)
+            return
+
+
+# Jobs of low priority: their solves end at once when another job is waiting (their
+# deadline is the plan's, so a burst's next J_unb would otherwise wait for it).
+YIELDING = (solve_alternative,)
 
 
 def main(answer_fd):
@@ -273,15 +357,21 @@ def main(answer_fd):
     except OSError:
         pass
     answers = os.fdopen(answer_fd, 'wb')
-    jobs = sys.stdin.buffer
+    waiting = queue.Queue()
+    threading.Thread(target=_receive, args=(sys.stdin.buffer, waiting), name='cbp-jobs',
+                     daemon=True).start()
     os.dup2(2, 1)       # the native solvers' prints must not reach the protocol
     while True:
-        try:
-            job, (module, name, args) = pickle.load(jobs)
-        except (EOFError, OSError, pickle.UnpicklingError):
+        item = waiting.get()
+        if item is None:
             return
+        job, (module, name, args) = item
         try:
-            value = ('ok', getattr(importlib.import_module(module), name)(*args))
+            function = getattr(importlib.import_module(module), name)
+            # a job of low priority ends at once when another one comes
+            with (stop_when(lambda: not waiting.empty()) if function in YIELDING
+                  else nullcontext()):
+                value = ('ok', function(*args))
         except Exception as error:      # noqa: B902 - every failure goes back as an answer
             value = ('error', f'{type(error).__name__}: {error}')
         try:
