@@ -29,6 +29,8 @@ import pytest
 
 # A slow balanced move (tf > 2 s: the gap is wanted even without compare).
 TASK = ((0.1877, -0.0979, 0.5931), (0.2294, -0.4108, 0.9), 4.0)
+# A slow balanced move (task 11 of the slow-move benchmark, tf 11.7 s).
+SLOW_TASK = ((-0.2039, 0.0962, 1.1731), (0.5607, -0.0322, 1.4486), 11.714)
 
 
 def _alive(pid):
@@ -216,3 +218,59 @@ def test_the_workers_plan_keeps_the_control_law_of_its_limits():
     theirs, ours = answer.sample(201), here.sample(201)
     assert np.max(np.abs(theirs.tau)) <= 0.8 * peak + 1e-6
     np.testing.assert_allclose(theirs.tau, ours.tau, atol=1e-6)
+
+
+def _ready_for_the_second_path(robot, seconds=300.0):
+    """Warm the worker for `robot`; return once its second path's NLP is built too."""
+    assert worker.warm(robot).result(timeout=seconds) is True
+    end = time.monotonic() + seconds
+    while not worker.ready(robot, alternative=True) and time.monotonic() < end:
+        time.sleep(0.1)
+    return worker.ready(robot, alternative=True)
+
+
+def test_a_slow_move_whose_own_path_fails_gets_the_second_cores_plan(monkeypatch):
+    """The second path (another coarse resolution, on the worker) answers for the first."""
+    robot = paper_robot()
+    assert _ready_for_the_second_path(robot)
+    start, goal, tf = SLOW_TASK
+
+    own = pipeline.solve_extremal
+    calls = []
+
+    def fails_first(problem, budget, fastest=True):
+        """Find nothing on the pipeline's own path (the checks after it solve as usual)."""
+        calls.append(problem.mode)
+        if len(calls) > 1:
+            return own(problem, budget, fastest=fastest)
+        return PlanResult(success=False, status='time_budget', message='no convergence',
+                          mode='balanced', start=problem.start, goal=problem.goal,
+                          final_time=problem.final_time, robot=robot, counterweights=None)
+    monkeypatch.setattr(pipeline, 'solve_extremal', fails_first)
+    result = plan(start, goal, tf, robot=robot, compare=False, time_budget=10.0)
+    assert result.has_plan, result.message
+    assert np.all(result.counterweights > 0.5)      # balanced, not the unbalanced fallback
+    assert result.balance_gap is not None and result.balance_gap < 0.05, result.message
+    # a plan of this process: its J is that of its sampled torques, it rests at the goal
+    tr = result.sample(4001)
+    effort = np.sum(tr.tau ** 2, axis=0)
+    J = float(np.sum((effort[1:] + effort[:-1]) * np.diff(tr.t)) / 2.0)
+    assert J == pytest.approx(result.objective, rel=1e-4)
+    end = result.sample(3)
+    np.testing.assert_allclose(end.X[:, -1], goal, atol=1e-6)
+
+
+def test_the_second_path_gives_way_to_the_next_job():
+    """A job waiting behind the second path ends it at once (the next request's J_unb)."""
+    robot = paper_robot()
+    assert _ready_for_the_second_path(robot)
+    start, goal, tf = SLOW_TASK
+    ends, tf, _ = check_request(robot, start, goal, tf, 'balanced', None, None)
+    problem = build_problem(robot, ends, tf, 'balanced', None, make_options({}))
+    alone = worker.submit_alternative(problem, time.perf_counter() + 60.0).result(timeout=120)
+    assert alone is not None and alone[0] in ('success', 'verified'), alone
+    assert alone[1].sol is not None and np.all(alone[1].counterweights > 0.5)
+    cut = worker.submit_alternative(problem, time.perf_counter() + 60.0)
+    behind = worker.submit(os.getpid)
+    assert cut.result(timeout=120) is None      # stopped before its first plan
+    assert behind.result(timeout=120) == worker.worker().process.pid

@@ -178,10 +178,15 @@ def _kind(robot):
     return robot.n_cables, limit_kinds(robot)
 
 
-def ready(robot):
-    """Whether a running worker has built what the unbalanced solves of `robot` need."""
+def ready(robot, alternative=False):
+    """
+    Whether a running worker has built what the unbalanced solves of `robot` need.
+
+    `alternative`: and what its second path needs (`submit_alternative`).
+    """
     current = worker(start=False)
-    return current is not None and (current.serial, _kind(robot)) in _READY
+    key = (current.serial, _kind(robot)) if current is not None else None
+    return key is not None and (key + ('alternative',) if alternative else key) in _READY
 
 
 def submit_unbalanced(problem, deadline):
@@ -227,8 +232,7 @@ def submit_alternative(problem, deadline):
         masses (the anytime answer).
 
     """
-    current = worker(start=False)
-    if current is None or (current.serial, _kind(problem.robot), 'alternative') not in _READY:
+    if not ready(problem.robot, alternative=True):
         return None
     return submit(solve_alternative, problem.robot, problem.ends, problem.final_time,
                   problem.options, float(deadline), start=False)
