@@ -118,31 +118,35 @@ def start_alternative(problem, budget):
     On moves slower than ``heuristics.slow_motion_time`` whether the fixed-mode solve at
     the coarse masses converges (and with it whether a balanced plan is found in the
     budget) depends on the coarse solve's resolution. The worker runs the globalisation
-    at ``heuristics.alternative_coarse_intervals`` after the unbalanced solve, until the
-    deadline less ``heuristics.alternative_margin`` of the budget, so that its answer is
-    back by the deadline (`worker.solve_alternative`); `with_alternative` takes its plan
-    where it is better.
+    at ``heuristics.alternative_coarse_intervals`` after the unbalanced solve
+    (`worker.solve_alternative`), until ``heuristics.gap_share`` less
+    ``heuristics.alternative_margin`` of the budget past the deadline: the window in which
+    a request without a plan waits for the worker anyway (`unbalanced_fallback`).
+    `with_alternative` takes its plan where it is better.
     """
     if problem.mode != 'balanced' or not problem.slow or problem.mc is not None \
             or problem.robot.counterweight_max <= 0.0:
         return None
     h = problem.heuristics
     return worker.submit_alternative(
-        problem, budget.deadline - h.alternative_margin * problem.options.time_budget)
+        problem, budget.deadline + (h.gap_share - h.alternative_margin)
+        * problem.options.time_budget)
 
 
 def with_alternative(result, problem, budget, alternative):
     """
     Return the better of the pipeline's `result` and the second path's plan.
 
-    A `result` without a plan waits for the second path until the deadline; a success
-    takes it only if it is already there. The second path's plan replaces `result` where
+    A `result` without a plan waits for the second path until ``heuristics.gap_share`` of
+    the budget past the deadline (as for the unbalanced fallback); one with a plan takes
+    it only if it is already there. The second path's plan replaces `result` where
     `result` has none or a higher J (by ``heuristics.minimality_tol``): a balanced plan
     as it is (its minimality checks follow), its best verified plan as 'approximate'.
     """
     if result.status == 'infeasible':
         return result
-    wait = budget.deadline if not result.success else time.perf_counter()
+    late = budget.deadline + problem.heuristics.gap_share * problem.options.time_budget
+    wait = late if not result.has_plan else time.perf_counter()
     try:
         answer = alternative.result(timeout=max(0.0, wait - time.perf_counter()))
     except (TimeoutError, RuntimeError):

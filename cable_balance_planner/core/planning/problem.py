@@ -61,8 +61,9 @@ class Heuristics:
         40 tasks of the slow-move benchmark, 2 get no balanced plan in 2 s at 60 intervals,
         2 others at 90.
     alternative_margin : float
-        Share of the time budget by which that second path ends before the deadline: its
-        answer must be back (unpickled) by then.
+        Share of the time budget by which that second path ends before the end of the
+        window a request without a plan waits for the worker (`gap_share` past the
+        deadline): its answer must be back (unpickled) by then.
     small_violation : float
         The barrier continuation starts from the unconstrained optimum when its worst
         violation is at most this fraction of the limit's scale (m g for tensions, the
