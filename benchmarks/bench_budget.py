@@ -22,6 +22,7 @@ import sys
 import time
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core.planning import worker
 from cable_balance_planner.core.planning.ranges import RANGES
 from cable_balance_planner.core.planning.warmup import prepare_solvers
 
@@ -41,6 +42,7 @@ def run(name, count, seed, budget, modes, options, label):
     anchors, z_top = SETS[name]
     robot = RobotParameters(anchors=anchors)
     prepare_solvers(robot)      # every library and coarse NLP built before the timing
+    worker.wait_ready(robot)
     worst, over, statuses = (0.0, None), [], {}
     for mode in modes:
         for k, (a, b, tf) in enumerate(tasks(anchors, count, seed, z_top)):

@@ -45,6 +45,7 @@ import os
 import sys
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core.planning import worker
 from cable_balance_planner.core.planning.outcome import objective_floor
 from cable_balance_planner.core.planning.problem import build_problem, check_request, make_options
 from cable_balance_planner.core.planning.warmup import prepare_solvers
@@ -153,6 +154,7 @@ def run_set(name, count, seed, verify, limits_off, skip=0, modes=('fixed', 'bala
     if limits_off:
         robot = robot.without_limits()
     prepare_solvers(robot)      # the compiled models and every coarse NLP: no build is timed
+    worker.wait_ready(robot)    # and the worker's (J_unb, the second path of slow moves)
     plan(*next(tasks(anchors, 1, seed, z_top)), robot=robot, compare=False)   # warm-up
     rows = []
     for mode in modes:

@@ -20,6 +20,7 @@ import argparse
 import time
 
 from cable_balance_planner import plan, RobotParameters
+from cable_balance_planner.core.planning import worker
 from cable_balance_planner.core.planning.warmup import prepare_solvers
 import numpy as np
 
@@ -85,6 +86,7 @@ def main():
     args = parser.parse_args()
     robot = RobotParameters()
     prepare_solvers(robot)
+    worker.wait_ready(robot)    # the worker's J_unb and second path, built before the timing
     items = list(tasks(robot, args.tasks, args.seed))
     print(f'# paper robot, default limits, seed {args.seed}, tf 10-30 s', flush=True)
     for budget in (args.budget, args.long_budget):

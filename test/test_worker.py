@@ -220,19 +220,10 @@ def test_the_workers_plan_keeps_the_control_law_of_its_limits():
     np.testing.assert_allclose(theirs.tau, ours.tau, atol=1e-6)
 
 
-def _ready_for_the_second_path(robot, seconds=300.0):
-    """Warm the worker for `robot`; return once its second path's NLP is built too."""
-    assert worker.warm(robot).result(timeout=seconds) is True
-    end = time.monotonic() + seconds
-    while not worker.ready(robot, alternative=True) and time.monotonic() < end:
-        time.sleep(0.1)
-    return worker.ready(robot, alternative=True)
-
-
 def test_a_slow_move_whose_own_path_fails_gets_the_second_cores_plan(monkeypatch):
     """The second path (another coarse resolution, on the worker) answers for the first."""
     robot = paper_robot()
-    assert _ready_for_the_second_path(robot)
+    assert worker.wait_ready(robot)
     start, goal, tf = SLOW_TASK
 
     own = pipeline.solve_extremal
@@ -263,7 +254,7 @@ def test_a_slow_move_whose_own_path_fails_gets_the_second_cores_plan(monkeypatch
 def test_the_second_path_gives_way_to_the_next_job():
     """A job waiting behind the second path ends it at once (the next request's J_unb)."""
     robot = paper_robot()
-    assert _ready_for_the_second_path(robot)
+    assert worker.wait_ready(robot)
     start, goal, tf = SLOW_TASK
     ends, tf, _ = check_request(robot, start, goal, tf, 'balanced', None, None)
     problem = build_problem(robot, ends, tf, 'balanced', None, make_options({}))

@@ -35,6 +35,7 @@ import queue
 import subprocess
 import sys
 import threading
+import time
 
 from ..deadline import stop_when
 
@@ -187,6 +188,26 @@ def ready(robot, alternative=False):
     current = worker(start=False)
     key = (current.serial, _kind(robot)) if current is not None else None
     return key is not None and (key + ('alternative',) if alternative else key) in _READY
+
+
+def wait_ready(robot, seconds=300.0):
+    """
+    Warm the worker for `robot` (`warm`) and wait until its second path is built too.
+
+    For benchmarks and tests that must not time the first plans without it. Returns
+    whether it is `ready` (False: no worker, or not within `seconds`).
+    """
+    future = warm(robot)
+    if future is None:
+        return False
+    end = time.monotonic() + seconds
+    try:
+        future.result(timeout=seconds)
+    except (TimeoutError, RuntimeError):
+        return False
+    while not ready(robot, alternative=True) and time.monotonic() < end:
+        time.sleep(0.05)
+    return ready(robot, alternative=True)
 
 
 def submit_unbalanced(problem, deadline):
