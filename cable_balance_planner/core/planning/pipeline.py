@@ -137,16 +137,17 @@ def with_alternative(result, problem, budget, alternative):
     """
     Return the better of the pipeline's `result` and the second path's plan.
 
-    A `result` without a plan waits for the second path until ``heuristics.gap_share`` of
-    the budget past the deadline (as for the unbalanced fallback); one with a plan takes
-    it only if it is already there. The second path's plan replaces `result` where
+    A `result` that is not a success (no plan, or an 'approximate' one) waits for the
+    second path until ``heuristics.gap_share`` of the budget past the deadline (as the
+    unbalanced fallback and the certified gap do); a success, whose minimality checks
+    follow, takes it only if it is already there. The second path's plan replaces `result` where
     `result` has none or a higher J (by ``heuristics.minimality_tol``): a balanced plan
     as it is (its minimality checks follow), its best verified plan as 'approximate'.
     """
     if result.status == 'infeasible':
         return result
     late = budget.deadline + problem.heuristics.gap_share * problem.options.time_budget
-    wait = late if not result.has_plan else time.perf_counter()
+    wait = late if not result.success else time.perf_counter()
     try:
         answer = alternative.result(timeout=max(0.0, wait - time.perf_counter()))
     except (TimeoutError, RuntimeError):
