@@ -265,3 +265,16 @@ def test_the_second_path_gives_way_to_the_next_job():
     behind = worker.submit(os.getpid)
     assert cut.result(timeout=120) is None      # stopped before its first plan
     assert behind.result(timeout=120) == worker.worker().process.pid
+
+
+def test_the_second_path_is_built_for_the_first_slow_move_not_at_the_warm_up():
+    worker.shutdown()
+    robot = paper_robot()
+    assert worker.warm(robot).result(timeout=120) is True
+    assert worker.ready(robot) and not worker.ready(robot, alternative=True)
+    start, goal, tf = SLOW_TASK
+    first = plan(start, goal, tf, robot=robot, compare=False, time_budget=10.0)
+    assert first.has_plan, first.message
+    pending = worker.build_alternative(robot)       # the one the plan asked for
+    assert pending is not None and pending.result(timeout=300) is True
+    assert worker.wait_ready(robot)

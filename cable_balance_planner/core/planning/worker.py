@@ -132,6 +132,8 @@ _WORKER_LOCK = threading.Lock()
 # (worker serial, robot kind) pairs whose models and NLPs that worker has built (and with
 # 'alternative' added: the second path's NLP too)
 _READY = set()
+# the same keys with 'alternative': the Future of that build, once asked for
+_BUILDING = {}
 
 
 def worker(start=True):
@@ -192,21 +194,23 @@ def ready(robot, alternative=False):
 
 def wait_ready(robot, seconds=300.0):
     """
-    Warm the worker for `robot` (`warm`) and wait until its second path is built too.
+    Warm the worker for `robot` (`warm`), build its second path (`build_alternative`), wait.
 
     For benchmarks and tests that must not time the first plans without it. Returns
     whether it is `ready` (False: no worker, or not within `seconds`).
     """
     future = warm(robot)
-    if future is None:
-        return False
-    end = time.monotonic() + seconds
     try:
-        future.result(timeout=seconds)
+        if future is None or future.result(timeout=seconds) is not True:
+            return False
+        built = build_alternative(robot)
+        if built is None or built.result(timeout=seconds) is not True:
+            return False
     except (TimeoutError, RuntimeError):
         return False
+    end = time.monotonic() + 1.0        # its done-callback marks it ready
     while not ready(robot, alternative=True) and time.monotonic() < end:
-        time.sleep(0.05)
+        time.sleep(0.01)
     return ready(robot, alternative=True)
 
 
@@ -242,8 +246,8 @@ def submit_alternative(problem, deadline):
     """
     Start the second path of a slow balanced move in the worker (`solve_alternative`).
 
-    Only in a worker that is `ready` for it: its coarse NLP is built after the unbalanced
-    solve's (`warm`).
+    Only in a worker that is `ready` for it: its coarse NLP is built on the first request
+    that would use it (`build_alternative`), which then goes without.
 
     Returns
     -------
@@ -254,6 +258,7 @@ def submit_alternative(problem, deadline):
 
     """
     if not ready(problem.robot, alternative=True):
+        build_alternative(problem.robot)        # for the next slow move
         return None
     return submit(solve_alternative, problem.robot, problem.ends, problem.final_time,
                   problem.options, float(deadline), start=False)
@@ -282,16 +287,43 @@ def warm(robot):
     except RuntimeError:
         return None
 
-    def mark(job, key=key):
-        if not job.cancelled() and job.exception() is None:
-            _READY.add(key)
-    future.add_done_callback(mark)
-    try:        # then the second path's NLP (a few seconds more, after `future`)
-        later = current.submit(prepare_alternative, robot)
-        later.add_done_callback(lambda job: mark(job, (*key, 'alternative')))
-    except RuntimeError:
-        pass
+    future.add_done_callback(lambda job: _mark(job, key))
     return future
+
+
+def _mark(job, key):
+    """Mark `key` ready once its build `job` has succeeded."""
+    if not job.cancelled() and job.exception() is None:
+        _READY.add(key)
+
+
+def build_alternative(robot):
+    """
+    Build the second path's NLP for `robot` in a worker `ready` for it, once (asynchronously).
+
+    Not at the warm-up: a node that never gets a slow balanced move (and every test
+    process) would pay its seconds of CPU at every start. The first slow balanced move of
+    a process asks for it (`submit_alternative`); the ones after it get the second path.
+
+    Returns
+    -------
+    Future or None
+        Done when built (None: no worker ready for `robot`).
+
+    """
+    current = worker(start=False)
+    if current is None or not ready(robot):
+        return None
+    key = (current.serial, _kind(robot), 'alternative')
+    with _WORKER_LOCK:
+        pending = _BUILDING.get(key)
+        if pending is None:
+            try:
+                pending = _BUILDING[key] = current.submit(prepare_alternative, robot)
+            except RuntimeError:
+                return None
+            pending.add_done_callback(lambda job: _mark(job, key))
+    return pending
 
 
 # --- run in the worker -----------------------------------------------------------------
