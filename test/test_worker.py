@@ -265,6 +265,10 @@ def test_the_second_path_gives_way_to_the_next_job():
     behind = worker.submit(os.getpid)
     assert cut.result(timeout=120) is None      # stopped before its first plan
     assert behind.result(timeout=120) == worker.worker().process.pid
+    # a plan that has answered ends its second path the same way
+    answered = worker.submit_alternative(problem, time.perf_counter() + 60.0)
+    worker.end_second_path(answered)
+    assert answered.result(timeout=120) is None
 
 
 def test_the_second_path_is_built_for_the_first_slow_move_not_at_the_warm_up():

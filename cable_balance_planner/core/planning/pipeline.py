@@ -82,6 +82,8 @@ def plan(start, goal, final_time, *, mode='balanced', counterweights=None, robot
         result = solve_plan(problem, budget, unbalanced=unbalanced, alternative=alternative)
     except (ArithmeticError, np.linalg.LinAlgError) as error:
         result = numerical_failure(robot, ends.start, ends.goal, final_time, mode, mc, error)
+    finally:
+        worker.end_second_path(alternative)     # the second core is free for J_unb again
     if unbalanced is not None and not result.has_plan and result.status != 'infeasible':
         result = unbalanced_fallback(result, problem, budget, unbalanced)
     if result.status == 'approximate':

@@ -264,6 +264,22 @@ def submit_alternative(problem, deadline):
                   problem.options, float(deadline), start=False)
 
 
+def end_second_path(future):
+    """
+    End the second path of `future` if it still runs: its plan has been answered.
+
+    A job waiting behind it ends it at once (`YIELDING`): this sends one that does
+    nothing. Without it the second path of a plan with a large budget would hold the
+    second core until its deadline, after the answer.
+    """
+    if future is not None and not future.done():
+        submit(_nothing, start=False)
+
+
+def _nothing():
+    """Do nothing (the job that ends a second path)."""
+
+
 def warm(robot):
     """
     Start the worker if needed and build `robot`'s models and NLPs in it (asynchronously).
